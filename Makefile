@@ -1,0 +1,48 @@
+# The course's two entry points (see README.md):
+#   make course   set up .venv and open JupyterLab on notebooks/
+#   make test     set up .venv and run the whole test suite (quick mode, as CI does)
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: setup course test notebooks release benchmark lint clean
+
+setup: $(STAMP)
+
+# torch 2.13.0 (CPU) goes in first, so that nothing pulls a multi-GB CUDA build. highway-env
+# wants pygame-ce and flappy-bird-gymnasium wants pygame; both install the module `pygame`,
+# so the install ends by removing pygame and putting pygame-ce's files back.
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet torch==2.13.0
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	$(BIN)/python -m pip uninstall --quiet --yes pygame
+	$(BIN)/python -m pip install --quiet --force-reinstall --no-deps pygame-ce
+	$(BIN)/python -c "import pygame, torch; assert pygame.IS_CE; print('torch', torch.__version__, '| pygame-ce', pygame.version.ver)"
+	touch $(STAMP)
+
+course: setup
+	$(BIN)/jupyter lab notebooks/
+
+test: setup
+	RLCOURSE_QUICK=1 MPLBACKEND=Agg $(BIN)/python -m pytest --nbval-lax -q
+
+# Re-execute the lecture notebooks in full mode (outputs are committed).
+notebooks: setup
+	$(BIN)/python -m rlcourse.tools.execute_notebooks notebooks/*.ipynb
+
+# Regenerate exercises/ from solutions/.
+release: setup
+	$(BIN)/rlcourse release
+
+benchmark: setup
+	$(BIN)/python benchmarks/reinforce_cartpole.py
+
+lint: setup
+	$(BIN)/ruff check rlcourse tests benchmarks
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

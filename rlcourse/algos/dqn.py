@@ -1,0 +1,516 @@
+"""DQN: deep Q-learning with experience replay and a target network (Mnih et al. 2015).
+
+The action-value function ``Q_theta(s, a)`` is fitted to the one-step TD target
+
+    y_j = r_j + gamma * (1 - terminated_j) * max_a' Q_theta'(s_{j+1}, a'),
+
+where ``theta'`` is a periodically refreshed copy of ``theta`` (the target network). Only
+termination stops the bootstrap: a time limit (truncation) ends the episode, not the return, so
+a truncated transition still bootstraps from ``s_{j+1}``. The loss is the Huber loss
+``L_delta(y_j - Q_theta(s_j, a_j))`` averaged over a minibatch (quadratic within ``delta = 1``,
+linear outside: the paper's "error clipping").
+
+One iteration, top to bottom:
+  1. epsilon-greedy: with probability ``epsilon_t`` a uniform action, else
+     ``argmax_a Q_theta(s_t, a)``; ``epsilon_t`` falls linearly from ``exploration_initial_eps``
+     to ``exploration_final_eps`` over the first ``exploration_fraction * total_steps`` steps;
+  2. step ``num_envs`` environments in lockstep and store their transitions in the replay
+     memory ``D`` (capacity ``buffer_size``);
+  3. after ``learning_starts`` steps, every ``train_freq`` steps: ``gradient_steps`` times, sample
+     a minibatch of ``batch_size`` from ``D``, compute ``y``, take one Adam step on the loss with
+     the gradient's norm clipped to ``max_grad_norm``;
+  4. every ``target_update_interval`` steps copy ``theta' <- theta`` (or, with ``tau < 1``, after
+     every gradient step ``theta' <- tau theta + (1 - tau) theta'``).
+
+Options, each one line of the target or the network:
+  * ``double`` (van Hasselt et al. 2016): the online network chooses, the target network rates,
+    ``y = r + gamma (1 - terminated) Q_theta'(s', argmax_a Q_theta(s', a))``;
+  * ``dueling`` (Wang et al. 2016): ``Q(s, a) = V(s) + A(s, a) - mean_a' A(s, a')``;
+  * ``n_step``: ``y = sum_{k<m} gamma^k r_{j+k} + gamma^m (1 - terminated) max_a Q'(s_{j+m}, a)``
+    with ``m = n`` or fewer at an episode's end (``rlcourse.replay.NStepAccumulator``).
+
+Pixel observations (``(4, 84, 84)`` uint8, e.g. ``rlcourse/FlappyBirdPixels-v0``) select the
+convolutional network of the Nature paper and the frame-efficient replay memory.
+
+Steps are environment steps summed over the vector's copies. Gymnasium's vector environments
+reset a finished copy on the *next* call to ``step`` (that call's action is ignored); those
+reset-only steps are not transitions, so they are neither stored nor counted.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+import rlcourse.envs.flappy  # noqa: F401  (registers the course's Flappy Bird ids)
+from rlcourse.envs.vector import make_vector_env
+from rlcourse.evaluation import ActFn
+from rlcourse.networks import mlp
+from rlcourse.progress import progress_bar
+from rlcourse.replay import FrameStackReplay, NStepAccumulator, ReplayBuffer, ReplaySample
+from rlcourse.runs import EpisodeLog
+from rlcourse.seeding import seed_everything
+
+
+@dataclass
+class DQNConfig:
+    """Hyperparameters of DQN. Names follow Stable-Baselines3 (and the paper where it has one)."""
+
+    env_id: str = "CartPole-v1"
+    seed: int = 0
+    total_steps: int = 100_000
+    """Environment steps to train for, over all copies."""
+    num_envs: int = 1
+    """Copies of the environment stepped in lockstep (1 for pixel input)."""
+    learning_rate: float = 1e-4
+    """Adam step size (the paper's alpha)."""
+    adam_eps: float = 1e-8
+    batch_size: int = 32
+    """Minibatch size."""
+    buffer_size: int = 50_000
+    """N: capacity of the replay memory, in transitions."""
+    gamma: float = 0.99
+    learning_starts: int = 1_000
+    """Replay start size: steps of uniform-random play before the first update."""
+    train_freq: int = 4
+    """Update frequency: environment steps between rounds of gradient steps."""
+    gradient_steps: int = 1
+    """Gradient steps per round."""
+    target_update_interval: int = 1_000
+    """C: environment steps between hard copies theta' <- theta (ignored when tau < 1)."""
+    tau: float = 1.0
+    """1 = hard updates every C steps; below 1, a soft update after every gradient step."""
+    exploration_initial_eps: float = 1.0
+    exploration_final_eps: float = 0.05
+    exploration_fraction: float = 0.1
+    """Fraction of ``total_steps`` over which epsilon falls linearly."""
+    max_grad_norm: float = 10.0
+    """Clip the gradient's norm to this value (0 = no clipping)."""
+    loss: str = "huber"
+    """``huber`` (smooth L1, delta 1) or ``mse``."""
+    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    """Widths of the MLP's hidden layers (vector observations)."""
+    double: bool = False
+    dueling: bool = False
+    n_step: int = 1
+    anneal_lr: bool = False
+    """Decay the learning rate linearly to 0 over ``total_steps`` (settles the final Q)."""
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first setting that is out of range."""
+        checks = [
+            (self.total_steps > 0, "total_steps must be positive"),
+            (self.num_envs >= 1, "num_envs must be at least 1"),
+            (self.learning_rate > 0, "learning_rate must be positive"),
+            (self.adam_eps > 0, "adam_eps must be positive"),
+            (self.batch_size >= 1, "batch_size must be at least 1"),
+            (self.buffer_size >= self.batch_size, "buffer_size must be at least batch_size"),
+            (self.buffer_size >= self.num_envs * self.n_step,
+             "buffer_size must hold at least one step of every copy"),
+            (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
+            (self.learning_starts >= 0, "learning_starts must be non-negative"),
+            (self.train_freq >= 1, "train_freq must be at least 1"),
+            (self.gradient_steps >= 1, "gradient_steps must be at least 1"),
+            (self.target_update_interval >= 1, "target_update_interval must be at least 1"),
+            (0.0 < self.tau <= 1.0, "tau must lie in (0, 1]"),
+            (0.0 <= self.exploration_final_eps <= 1.0, "exploration_final_eps must lie in [0, 1]"),
+            (0.0 <= self.exploration_initial_eps <= 1.0,
+             "exploration_initial_eps must lie in [0, 1]"),
+            (0.0 <= self.exploration_fraction <= 1.0, "exploration_fraction must lie in [0, 1]"),
+            (self.max_grad_norm >= 0, "max_grad_norm must be non-negative"),
+            (self.loss in ("huber", "mse"), "loss must be 'huber' or 'mse'"),
+            (len(self.hidden_sizes) >= 1 and all(h > 0 for h in self.hidden_sizes),
+             "hidden_sizes must list at least one positive width"),
+            (self.n_step >= 1, "n_step must be at least 1"),
+            (self.seed >= 0, "seed must be non-negative"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"{message} (got {asdict(self)})")
+
+
+# Tuned defaults per environment (measured on a 2-core CPU; see benchmarks/dqn_vs_sb3.py and
+# the commands that made notebooks/agents/); anything not listed keeps the dataclass default.
+DEFAULTS: dict[str, dict] = {
+    "CartPole-v1": {"total_steps": 50_000, "num_envs": 4, "learning_rate": 1e-3,
+                    "batch_size": 64, "buffer_size": 50_000, "learning_starts": 1_000,
+                    "train_freq": 4, "gradient_steps": 1, "target_update_interval": 500,
+                    "exploration_fraction": 0.2, "exploration_final_eps": 0.02,
+                    "hidden_sizes": [128, 128], "double": True, "n_step": 3,
+                    "anneal_lr": True},
+    "LunarLander-v3": {"total_steps": 300_000, "num_envs": 4, "learning_rate": 6e-4,
+                       "batch_size": 128, "buffer_size": 100_000, "learning_starts": 5_000,
+                       "train_freq": 4, "gradient_steps": 1, "target_update_interval": 1_000,
+                       "exploration_fraction": 0.15, "exploration_final_eps": 0.02,
+                       "hidden_sizes": [128, 128], "double": True, "n_step": 3,
+                       "anneal_lr": True},
+    "rlcourse/FlappyBirdVector-v0": {"total_steps": 300_000, "num_envs": 4,
+                                     "learning_rate": 5e-4, "batch_size": 128,
+                                     "buffer_size": 100_000, "learning_starts": 5_000,
+                                     "train_freq": 4, "target_update_interval": 1_000,
+                                     "exploration_fraction": 0.1,
+                                     "exploration_initial_eps": 0.5,
+                                     "exploration_final_eps": 0.0, "hidden_sizes": [128, 128],
+                                     "double": True, "n_step": 3, "anneal_lr": True},
+    "rlcourse/FlappyBirdPixels-v0": {"total_steps": 1_000_000, "num_envs": 1,
+                                     "learning_rate": 1e-4, "batch_size": 32,
+                                     "buffer_size": 100_000, "learning_starts": 10_000,
+                                     "train_freq": 4, "target_update_interval": 5_000,
+                                     "exploration_fraction": 0.1,
+                                     "exploration_initial_eps": 0.5,
+                                     "exploration_final_eps": 0.0, "double": True},
+}
+# The flappy-bird-gymnasium id itself, as the issue names it, trains on the vector features.
+DEFAULTS["FlappyBird-v0"] = DEFAULTS["rlcourse/FlappyBirdVector-v0"]
+
+
+# --- the Q-network -----------------------------------------------------------------------
+
+
+def q_network_spec_for(observation_space: gym.Space, action_space: gym.Space,
+                       hidden_sizes: list[int], dueling: bool = False) -> dict[str, Any]:
+    """The plain-data description of a Q-network for these spaces (stored in checkpoints).
+
+    A 1-D ``Box`` observation gets an MLP; a ``(stack, 84, 84)`` uint8 ``Box`` gets the Nature
+    convolutional network. The action space must be ``Discrete``.
+    """
+    if not isinstance(action_space, gym.spaces.Discrete):
+        raise ValueError(f"DQN needs a Discrete action space, got {action_space}")
+    if not isinstance(observation_space, gym.spaces.Box):
+        raise ValueError(f"DQN needs a Box observation space, got {observation_space}")
+    shape = tuple(int(d) for d in observation_space.shape)
+    if len(shape) == 1:
+        kind = "mlp"
+    elif len(shape) == 3 and shape[1:] == (84, 84) and observation_space.dtype == np.uint8:
+        kind = "conv"
+    else:
+        raise ValueError(f"DQN accepts a 1-D Box or (stack, 84, 84) uint8 frames, got "
+                         f"{observation_space}")
+    return {"kind": kind, "obs_shape": list(shape), "num_actions": int(action_space.n),
+            "hidden_sizes": [int(h) for h in hidden_sizes], "dueling": bool(dueling)}
+
+
+def nature_cnn(in_channels: int) -> nn.Sequential:
+    """Mnih et al. (2015)'s torso: ``(B, C, 84, 84)`` in [0, 1] to features ``(B, 512)``.
+
+    conv 32 8x8 stride 4 -> conv 64 4x4 stride 2 -> conv 64 3x3 stride 1 -> linear 512, with ReLU
+    after each (84 -> 20 -> 9 -> 7 pixels across).
+    """
+    return nn.Sequential(
+        nn.Conv2d(in_channels, 32, kernel_size=8, stride=4), nn.ReLU(),
+        nn.Conv2d(32, 64, kernel_size=4, stride=2), nn.ReLU(),
+        nn.Conv2d(64, 64, kernel_size=3, stride=1), nn.ReLU(),
+        nn.Flatten(), nn.Linear(64 * 7 * 7, 512), nn.ReLU(),
+    )
+
+
+class DuelingHead(nn.Module):
+    """``Q(s, a) = V(s) + A(s, a) - (1/|A|) sum_a' A(s, a')`` from features ``(B, F)``.
+
+    Subtracting the mean advantage makes the split identifiable (otherwise any constant could
+    move between V and A) without changing which action is greedy.
+    """
+
+    def __init__(self, features: int, num_actions: int) -> None:
+        super().__init__()
+        self.value = nn.Linear(features, 1)
+        self.advantage = nn.Linear(features, num_actions)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """Q-values ``(B, num_actions)``."""
+        advantage = self.advantage(features)
+        return self.value(features) + advantage - advantage.mean(dim=-1, keepdim=True)
+
+
+class QNetwork(nn.Module):
+    """``Q_theta``: observations ``(B, *obs_shape)`` to action values ``(B, num_actions)``.
+
+    uint8 frames are scaled to [0, 1] inside the network, so the replay memory keeps bytes.
+    """
+
+    def __init__(self, spec: dict[str, Any]) -> None:
+        super().__init__()
+        self.spec = dict(spec)
+        num_actions = spec["num_actions"]
+        if spec["kind"] == "conv":
+            self.torso = nature_cnn(spec["obs_shape"][0])
+            features = 512
+        elif spec["kind"] == "mlp":
+            sizes = [spec["obs_shape"][0], *spec["hidden_sizes"]]
+            self.torso = (nn.Sequential(mlp(sizes, "relu"), nn.ReLU()) if len(sizes) >= 2
+                          else nn.Identity())
+            features = sizes[-1]
+        else:
+            raise ValueError(f"Q-network kind must be 'mlp' or 'conv', got {spec['kind']!r}")
+        self.head = (DuelingHead(features, num_actions) if spec["dueling"]
+                     else nn.Linear(features, num_actions))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Q-values ``(B, num_actions)``."""
+        if obs.dtype == torch.uint8:
+            obs = obs.float() / 255.0
+        return self.head(self.torso(obs))
+
+
+# --- the pieces of one update --------------------------------------------------------------
+
+
+def linear_epsilon(step: int, total_steps: int, initial: float, final: float,
+                   fraction: float) -> float:
+    """``epsilon_t = initial + (final - initial) * min(t / (fraction * T), 1)``."""
+    if fraction <= 0:
+        return final
+    progress = min(step / (fraction * total_steps), 1.0)
+    return initial + (final - initial) * progress
+
+
+def td_target(rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,
+              n_steps: torch.Tensor, gamma: float, target_net: nn.Module,
+              online_net: nn.Module | None = None) -> torch.Tensor:
+    """The TD target ``y`` for a minibatch, with no gradient.
+
+    ``y = r + gamma^n (1 - terminated) Q_theta'(s', a*)`` with
+    ``a* = argmax_a Q_theta'(s', a)`` (DQN) or, given ``online_net``,
+    ``a* = argmax_a Q_theta(s', a)`` (Double DQN). Truncation is not an argument: a truncated
+    transition bootstraps like any other.
+
+    Args:
+        rewards, terminated, n_steps: ``(B,)`` float32.
+        next_obs: ``(B, *obs_shape)``.
+
+    Returns:
+        ``(B,)`` float32.
+    """
+    with torch.no_grad():
+        next_q = target_net(next_obs)  # (B, A)
+        if online_net is None:
+            next_value = next_q.max(dim=1).values
+        else:
+            best = online_net(next_obs).argmax(dim=1, keepdim=True)  # (B, 1)
+            next_value = next_q.gather(1, best).squeeze(1)
+        return rewards + gamma**n_steps * (1.0 - terminated) * next_value
+
+
+def q_loss(q_net: nn.Module, batch: ReplaySample, targets: torch.Tensor,
+           loss: str = "huber") -> torch.Tensor:
+    """``mean_j L(y_j - Q_theta(s_j, a_j))`` with ``L`` Huber (delta 1) or squared; a scalar."""
+    q_taken = q_net(batch.obs).gather(1, batch.actions.unsqueeze(1)).squeeze(1)  # (B,)
+    if loss == "huber":
+        return nn.functional.smooth_l1_loss(q_taken, targets)
+    return nn.functional.mse_loss(q_taken, targets)
+
+
+def soft_update(target_net: nn.Module, online_net: nn.Module, tau: float) -> None:
+    """``theta' <- tau theta + (1 - tau) theta'`` (``tau = 1``: a hard copy)."""
+    with torch.no_grad():
+        for target_param, param in zip(target_net.parameters(), online_net.parameters(),
+                                       strict=True):
+            target_param.lerp_(param, tau)
+
+
+def epsilon_greedy(q_net: nn.Module, obs: np.ndarray, epsilon: float, num_actions: int,
+                   rng: np.random.Generator) -> np.ndarray:
+    """Actions ``(N,)`` for observations ``(N, *obs_shape)``: uniform with probability
+    ``epsilon``, else ``argmax_a Q(s, a)``."""
+    explore = rng.random(len(obs)) < epsilon
+    actions = rng.integers(0, num_actions, size=len(obs))
+    if not explore.all():  # during warm-up every action is random: skip the forward pass
+        with torch.no_grad():
+            greedy = q_net(torch.as_tensor(obs)).argmax(dim=1).numpy()
+        actions = np.where(explore, actions, greedy)
+    return actions
+
+
+# --- training ------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainResult:
+    """What training returns: the online Q-network, its log and its reproducible spec."""
+
+    q_net: QNetwork
+    log: EpisodeLog
+    config: DQNConfig
+    network_spec: dict[str, Any]
+    wall_s: float
+
+    def checkpoint(self) -> dict:
+        """A ``weights_only``-safe checkpoint dict."""
+        return {"algo": "dqn", "network_spec": dict(self.network_spec),
+                "q_state": self.q_net.state_dict(), "config": asdict(self.config)}
+
+
+def train(config: DQNConfig, progress: bool | None = None,
+          callback: Callable[[int, EpisodeLog], bool] | None = None) -> TrainResult:
+    """Train a Q-network with DQN (and its Double / Dueling / n-step options).
+
+    Args:
+        config: hyperparameters (validated first).
+        progress: show a progress bar (None: only in notebooks and terminals).
+        callback: called whenever episodes finish with ``(steps, log)``; return True to stop.
+    """
+    config.validate()
+    seed_everything(config.seed)
+    rng = np.random.default_rng(config.seed)
+    envs = make_vector_env(config.env_id, config.num_envs)
+    observation_space, action_space = envs.single_observation_space, envs.single_action_space
+    spec = q_network_spec_for(observation_space, action_space, config.hidden_sizes,
+                              config.dueling)
+    pixels = spec["kind"] == "conv"
+    if pixels and (config.num_envs != 1 or config.n_step != 1):
+        envs.close()
+        raise ValueError("pixel input uses the frame-stack replay memory, which takes one "
+                         f"environment and 1-step targets (got num_envs={config.num_envs}, "
+                         f"n_step={config.n_step})")
+    num_actions = spec["num_actions"]
+    q_net = QNetwork(spec)
+    target_net = copy.deepcopy(q_net).requires_grad_(False)
+    # fused: one kernel for the whole parameter update, measurably faster for small networks.
+    optimizer = torch.optim.Adam(q_net.parameters(), lr=config.learning_rate,
+                                 eps=config.adam_eps, fused=True)
+    replay_seed = int(rng.integers(2**31))
+    if pixels:
+        replay: ReplayBuffer | FrameStackReplay = FrameStackReplay(
+            config.buffer_size, tuple(spec["obs_shape"][1:]), spec["obs_shape"][0], replay_seed)
+    else:
+        replay = ReplayBuffer(config.buffer_size, observation_space.shape, np.float32,
+                              replay_seed)
+    n_step = (NStepAccumulator(config.n_step, config.gamma, config.num_envs)
+              if config.n_step > 1 else None)
+
+    log = EpisodeLog()
+    obs, _ = envs.reset(seed=config.seed)
+    obs = obs if pixels else obs.astype(np.float32)
+    if pixels:
+        replay.start_episode(obs[0])
+    resetting = np.zeros(config.num_envs, dtype=bool)  # copies whose next step only resets
+    episode_return = np.zeros(config.num_envs)
+    episode_length = np.zeros(config.num_envs, dtype=np.int64)
+    steps = steps_since_round = steps_since_sync = 0
+    start = time.perf_counter()
+    bar = progress_bar(config.total_steps, f"dqn {config.env_id}", progress)
+    try:
+        while steps < config.total_steps:
+            epsilon = linear_epsilon(steps, config.total_steps, config.exploration_initial_eps,
+                                     config.exploration_final_eps, config.exploration_fraction)
+            actions = epsilon_greedy(q_net, obs, epsilon, num_actions, rng)
+            next_obs, rewards, terminated, truncated, _ = envs.step(actions)
+            next_obs = next_obs if pixels else next_obs.astype(np.float32)
+            valid = ~resetting
+
+            # Store the transitions (not the reset-only steps).
+            if pixels:
+                if valid[0]:
+                    replay.add(int(actions[0]), float(rewards[0]), next_obs[0],
+                               bool(terminated[0]), bool(truncated[0]))
+                else:
+                    replay.start_episode(next_obs[0])
+            elif n_step is not None:
+                finished = n_step.add(obs, actions, rewards, next_obs, terminated, truncated,
+                                      valid)
+                if finished is not None:
+                    replay.add(*finished)
+            else:
+                replay.add(obs[valid], actions[valid], rewards[valid], next_obs[valid],
+                           terminated[valid], truncated[valid])
+
+            new_steps = int(valid.sum())
+            steps += new_steps
+            steps_since_round += new_steps
+            steps_since_sync += new_steps
+            episode_return += np.where(valid, rewards, 0.0)
+            episode_length += valid
+            ended = valid & (terminated | truncated)
+            if ended.any():
+                elapsed = time.perf_counter() - start
+                for env in np.flatnonzero(ended):
+                    log.add(steps, float(episode_return[env]), int(episode_length[env]), elapsed)
+                episode_return[ended], episode_length[ended] = 0.0, 0
+                bar.set_postfix(mean_return=f"{log.recent_mean():.1f}", eps=f"{epsilon:.2f}")
+            resetting = ended
+            obs = next_obs
+
+            # Learn: rounds of gradient steps every train_freq steps, after the warm-up.
+            if steps >= config.learning_starts:
+                if config.anneal_lr:
+                    fraction_left = max(1.0 - steps / config.total_steps, 0.0)
+                    for group in optimizer.param_groups:
+                        group["lr"] = config.learning_rate * fraction_left
+                while steps_since_round >= config.train_freq:
+                    steps_since_round -= config.train_freq
+                    for _ in range(config.gradient_steps):
+                        batch = replay.sample(config.batch_size)
+                        targets = td_target(batch.rewards, batch.next_obs, batch.terminated,
+                                            batch.n_steps, config.gamma, target_net,
+                                            q_net if config.double else None)
+                        loss = q_loss(q_net, batch, targets, config.loss)
+                        optimizer.zero_grad(set_to_none=True)
+                        loss.backward()
+                        if config.max_grad_norm > 0:
+                            nn.utils.clip_grad_norm_(q_net.parameters(), config.max_grad_norm)
+                        optimizer.step()
+                        if config.tau < 1.0:
+                            soft_update(target_net, q_net, config.tau)
+            else:
+                steps_since_round = 0  # the first round comes train_freq steps after warm-up
+            if config.tau == 1.0 and steps_since_sync >= config.target_update_interval:
+                steps_since_sync = 0
+                target_net.load_state_dict(q_net.state_dict())
+
+            bar.update(min(new_steps, max(config.total_steps - bar.n, 0)))
+            if ended.any() and callback is not None and callback(steps, log):
+                break
+    finally:
+        bar.close()
+        envs.close()
+    return TrainResult(q_net, log, config, spec, time.perf_counter() - start)
+
+
+# --- rebuilding a trained agent --------------------------------------------------------------
+
+
+def q_network_from_checkpoint(checkpoint: dict[str, Any]) -> QNetwork:
+    """The online Q-network saved by ``TrainResult.checkpoint()``, in eval mode."""
+    if checkpoint.get("algo") != "dqn" or "network_spec" not in checkpoint:
+        raise ValueError("not a DQN checkpoint (expected algo 'dqn' and keys network_spec, "
+                         f"q_state; found {sorted(checkpoint)})")
+    q_net = QNetwork(checkpoint["network_spec"])
+    q_net.load_state_dict(checkpoint["q_state"])
+    return q_net.eval()
+
+
+def act_fn_from_checkpoint(checkpoint: dict[str, Any], env_id: str,
+                           deterministic: bool = True) -> ActFn:
+    """The trained agent as ``actions (N,) = act_fn(observations (N, *obs_shape))``.
+
+    Greedy, ``argmax_a Q(s, a)``, by default; with ``deterministic=False`` epsilon-greedy with
+    the run's final epsilon (the behaviour policy at the end of training).
+    """
+    q_net = q_network_from_checkpoint(checkpoint)
+    env = gym.make(env_id)
+    try:
+        expected = q_network_spec_for(env.observation_space, env.action_space,
+                                      q_net.spec["hidden_sizes"], q_net.spec["dueling"])
+    finally:
+        env.close()
+    if expected["obs_shape"] != q_net.spec["obs_shape"]:
+        raise ValueError(f"the checkpoint's network takes observations of shape "
+                         f"{q_net.spec['obs_shape']}, but {env_id} gives {expected['obs_shape']}")
+    epsilon = 0.0 if deterministic else float(
+        checkpoint.get("config", {}).get("exploration_final_eps", 0.05))
+    rng = np.random.default_rng(0)
+    dtype = np.uint8 if q_net.spec["kind"] == "conv" else np.float32
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return epsilon_greedy(q_net, np.asarray(obs, dtype=dtype), epsilon,
+                              q_net.spec["num_actions"], rng)
+
+    return act

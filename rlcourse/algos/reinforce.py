@@ -1,0 +1,299 @@
+"""REINFORCE: Monte-Carlo policy gradient (Williams 1992; Sutton & Barto section 13.3).
+
+The policy-gradient theorem for episodes ``tau = (s_0, a_0, r_0, ..., s_T)`` gives
+
+    grad J(theta) = E_tau[ sum_t Psi_t grad log pi_theta(a_t | s_t) ],
+
+because ``log p(tau | theta) = log mu(s_0) + sum_t [log pi(a_t|s_t) + log P(s_{t+1}|s_t,a_t)]``
+and only the policy terms depend on theta. This file uses the reward-to-go
+``G_t = sum_{k>=t} gamma^(k-t) r_k`` for ``Psi_t`` (optionally times ``gamma^t``, which the
+exact gradient of the discounted objective has), minus an optional learned baseline
+``V_w(s_t)``, which lowers the variance without adding bias.
+
+One iteration, top to bottom:
+  1. reset ``N`` environments and run every one to the end of its episode (a vector env);
+  2. compute ``G_t`` for every step, backwards in time, for all episodes at once;
+  3. ``Psi_t = G_t - V_w(s_t)`` (or ``G_t``), optionally standardised over the batch;
+  4. one gradient step on ``loss = -(1/N) sum_{episodes, t} Psi_t log pi(a_t|s_t)``;
+  5. with a baseline, one gradient step on ``(1/M) sum (V_w(s_t) - G_t)^2`` over the M steps.
+
+Truncated episodes (time limits) simply end the sum: REINFORCE has no critic to bootstrap.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from rlcourse.envs.vector import make_vector_env
+from rlcourse.networks import (
+    Policy,
+    PolicySpec,
+    ValueNetwork,
+    build_policy,
+    observation_to_tensor,
+    policy_spec_for,
+)
+from rlcourse.progress import progress_bar
+from rlcourse.returns import batched_discounted_returns
+from rlcourse.runs import EpisodeLog
+from rlcourse.seeding import seed_everything
+
+LossFn = Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor]
+
+
+@dataclass
+class ReinforceConfig:
+    """Hyperparameters of REINFORCE. Names follow Sutton & Barto (alpha, gamma)."""
+
+    env_id: str = "CartPole-v1"
+    seed: int = 0
+    total_steps: int = 200_000
+    """Environment steps to train for (whole batches: the last one may go past it)."""
+    episodes_per_batch: int = 16
+    """N: episodes collected side by side for each gradient step."""
+    gamma: float = 0.99
+    alpha: float = 0.01
+    """Policy step size."""
+    optimizer: str = "adam"
+    """``adam`` or ``sgd`` (plain ``theta += alpha * gradient``, as in the book)."""
+    hidden_sizes: list[int] = field(default_factory=lambda: [32])
+    activation: str = "tanh"
+    baseline: bool = False
+    """Learn a state-value baseline ``V_w`` and use ``G_t - V_w(s_t)``."""
+    alpha_w: float = 0.01
+    """Baseline step size."""
+    baseline_hidden_sizes: list[int] = field(default_factory=lambda: [32])
+    normalize_advantages: bool = False
+    """Standardise ``Psi`` over each batch (a scale-free step size)."""
+    discount_weighting: bool = False
+    """Multiply ``Psi_t`` by ``gamma^t`` (the exact gradient of the discounted objective)."""
+    init_log_std: float = -0.5
+    """Initial log standard deviation of a Gaussian policy (continuous actions only)."""
+    max_grad_norm: float = 0.0
+    """Clip the policy gradient's norm to this value (0 = no clipping)."""
+    anneal_alpha: bool = False
+    """Decay both step sizes linearly to 0 over ``total_steps`` (settles the final policy)."""
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first setting that is out of range."""
+        checks = [
+            (self.total_steps > 0, "total_steps must be positive"),
+            (self.episodes_per_batch >= 1, "episodes_per_batch must be at least 1"),
+            (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
+            (self.alpha > 0, "alpha must be positive"),
+            (self.alpha_w > 0, "alpha_w must be positive"),
+            (self.optimizer in ("adam", "sgd"), "optimizer must be 'adam' or 'sgd'"),
+            (self.activation in ("tanh", "relu"), "activation must be 'tanh' or 'relu'"),
+            (self.seed >= 0, "seed must be non-negative"),
+            (self.max_grad_norm >= 0, "max_grad_norm must be non-negative"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"{message} (got {asdict(self)})")
+
+
+# Tuned defaults per environment (measured with benchmarks/reinforce_cartpole.py); anything
+# not listed keeps the dataclass default.
+DEFAULTS: dict[str, dict] = {
+    "CartPole-v1": {"total_steps": 300_000, "episodes_per_batch": 16, "alpha": 0.01,
+                    "baseline": True, "alpha_w": 0.01, "normalize_advantages": True,
+                    "anneal_alpha": True, "hidden_sizes": [32]},
+    "rlcourse/ShortCorridor-v0": {"total_steps": 20_000, "episodes_per_batch": 1,
+                                  "gamma": 1.0, "alpha": 2.0**-12, "optimizer": "sgd",
+                                  "hidden_sizes": []},
+    "rlcourse/ContinuousCartPole-v0": {"total_steps": 300_000, "episodes_per_batch": 16,
+                                       "alpha": 0.01, "baseline": True, "alpha_w": 0.01,
+                                       "normalize_advantages": True, "anneal_alpha": True,
+                                       "hidden_sizes": [32], "init_log_std": -0.5},
+}
+
+
+def reinforce_loss(log_probs: torch.Tensor, advantages: torch.Tensor,
+                   num_episodes: int) -> torch.Tensor:
+    """Surrogate loss whose gradient is minus the REINFORCE gradient estimate.
+
+    ``loss = -(1/N) sum_i Psi_i log pi(a_i|s_i)`` over all ``M`` steps of ``N`` episodes.
+
+    Args:
+        log_probs: ``(M,)`` ``log pi_theta(a_t|s_t)``, attached to the policy's graph.
+        advantages: ``(M,)`` the weights ``Psi_t``; treated as constants (detached).
+        num_episodes: ``N``, the number of episodes the ``M`` steps come from.
+
+    Returns:
+        a scalar tensor (shape ``()``).
+    """
+    return -(log_probs * advantages.detach()).sum() / num_episodes
+
+
+@dataclass
+class Batch:
+    """The valid steps of ``N`` finished episodes, flattened to ``M`` rows."""
+
+    obs: torch.Tensor  # (M, obs_dim)
+    actions: torch.Tensor  # (M,) or (M, act_dim)
+    returns: torch.Tensor  # (M,) G_t
+    discounts: torch.Tensor  # (M,) gamma^t
+    episode_returns: np.ndarray  # (N,) undiscounted totals
+    episode_lengths: np.ndarray  # (N,)
+
+
+def collect_episodes(envs: gym.vector.VectorEnv, policy: Policy, gamma: float, seed: int,
+                     observation_space: gym.Space, action_space: gym.Space) -> Batch:
+    """Run each of the vector's environments to the end of one episode, with no gradients.
+
+    All ``N`` environments are reset together, so step ``t`` of the rollout is step ``t`` of
+    every episode; a mask drops what happens after an episode's end (the vector env's
+    automatic reset).
+    """
+    obs, _ = envs.reset(seed=seed)
+    num = envs.num_envs
+    alive = np.ones(num, dtype=bool)
+    obs_steps, action_steps, reward_steps, alive_steps = [], [], [], []
+    while alive.any():
+        obs_tensor = observation_to_tensor(obs, observation_space)
+        with torch.no_grad():
+            actions = policy.act(obs_tensor)
+        env_actions = actions.numpy()
+        if isinstance(action_space, gym.spaces.Box):
+            env_actions = np.clip(env_actions, action_space.low, action_space.high)
+        obs, rewards, terminated, truncated, _ = envs.step(env_actions)
+        obs_steps.append(obs_tensor)
+        action_steps.append(actions)
+        reward_steps.append(np.where(alive, rewards, 0.0))
+        alive_steps.append(alive.copy())
+        alive &= ~(terminated | truncated)
+    mask = torch.as_tensor(np.stack(alive_steps))  # (T, N)
+    rewards = torch.as_tensor(np.stack(reward_steps), dtype=torch.float32)  # (T, N)
+    returns = batched_discounted_returns(rewards, gamma)  # zeros after the end add nothing
+    steps = torch.arange(mask.shape[0], dtype=torch.float32).unsqueeze(1).expand_as(rewards)
+    discounts = torch.pow(torch.tensor(float(gamma)), steps)
+    # Row order: time-major, so mask indexing keeps obs, actions and returns aligned.
+    return Batch(
+        obs=torch.stack(obs_steps)[mask],
+        actions=torch.stack(action_steps)[mask],
+        returns=returns[mask],
+        discounts=discounts[mask],
+        episode_returns=rewards.sum(0).numpy().astype(float),
+        episode_lengths=mask.sum(0).numpy(),
+    )
+
+
+@dataclass
+class TrainResult:
+    """What training returns: the policy (and baseline), its log and its reproducible spec."""
+
+    policy: Policy
+    value: ValueNetwork | None
+    log: EpisodeLog
+    config: ReinforceConfig
+    policy_spec: PolicySpec
+    wall_s: float
+
+    def checkpoint(self) -> dict:
+        """A ``weights_only``-safe checkpoint dict."""
+        payload = {"algo": "reinforce", "policy_spec": self.policy_spec.to_dict(),
+                   "policy_state": self.policy.state_dict(), "config": asdict(self.config)}
+        if self.value is not None:
+            payload["value_state"] = self.value.state_dict()
+        return payload
+
+
+def train(config: ReinforceConfig, loss_fn: LossFn = reinforce_loss,
+          progress: bool | None = None,
+          callback: Callable[[int, EpisodeLog], bool] | None = None) -> TrainResult:
+    """Train a policy with REINFORCE.
+
+    Args:
+        config: hyperparameters (validated first).
+        loss_fn: ``loss_fn(log_probs, advantages, num_episodes) -> scalar``; a student's
+            version plugs in here.
+        progress: show a progress bar (None: only in notebooks and terminals).
+        callback: called after every batch with ``(steps, log)``; return True to stop early.
+    """
+    config.validate()
+    seed_everything(config.seed)
+    rng = np.random.default_rng(config.seed)
+    envs = make_vector_env(config.env_id, config.episodes_per_batch)
+    observation_space, action_space = envs.single_observation_space, envs.single_action_space
+    spec = policy_spec_for(observation_space, action_space, config.hidden_sizes,
+                           config.activation, config.init_log_std)
+    policy = build_policy(spec)
+    make_optimizer = torch.optim.Adam if config.optimizer == "adam" else torch.optim.SGD
+    policy_optimizer = make_optimizer(policy.parameters(), lr=config.alpha)
+    value = value_optimizer = None
+    if config.baseline:
+        value = ValueNetwork(spec.obs_dim, config.baseline_hidden_sizes, config.activation)
+        value_optimizer = make_optimizer(value.parameters(), lr=config.alpha_w)
+
+    log = EpisodeLog()
+    steps = 0
+    start = time.perf_counter()
+    bar = progress_bar(config.total_steps, f"reinforce {config.env_id}", progress)
+    try:
+        while steps < config.total_steps:
+            batch = collect_episodes(envs, policy, config.gamma, int(rng.integers(2**31)),
+                                     observation_space, action_space)
+            advantages = batch.returns
+            if config.discount_weighting:
+                advantages = advantages * batch.discounts
+            if value is not None:
+                with torch.no_grad():
+                    advantages = advantages - value(batch.obs)
+            if config.normalize_advantages and len(advantages) > 1:
+                advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+            if config.anneal_alpha:
+                fraction_left = max(1.0 - steps / config.total_steps, 0.0)
+                _set_step_size(policy_optimizer, config.alpha * fraction_left)
+                if value_optimizer is not None:
+                    _set_step_size(value_optimizer, config.alpha_w * fraction_left)
+
+            log_probs = policy.distribution(batch.obs).log_prob(batch.actions)
+            loss = loss_fn(log_probs, advantages, config.episodes_per_batch)
+            _check_loss(loss)
+            policy_optimizer.zero_grad()
+            loss.backward()
+            if config.max_grad_norm > 0:
+                torch.nn.utils.clip_grad_norm_(policy.parameters(), config.max_grad_norm)
+            policy_optimizer.step()
+
+            if value is not None:
+                value_loss = ((value(batch.obs) - batch.returns) ** 2).mean()
+                value_optimizer.zero_grad()
+                value_loss.backward()
+                value_optimizer.step()
+
+            elapsed = time.perf_counter() - start
+            finished = zip(batch.episode_returns, batch.episode_lengths, strict=True)
+            for episode_return, length in finished:
+                steps += int(length)
+                log.add(steps, float(episode_return), int(length), elapsed)
+            bar.update(min(int(batch.episode_lengths.sum()), max(config.total_steps - bar.n, 0)))
+            bar.set_postfix(mean_return=f"{log.recent_mean():.1f}")
+            if callback is not None and callback(steps, log):
+                break
+    finally:
+        bar.close()
+        envs.close()
+    return TrainResult(policy, value, log, config, spec, time.perf_counter() - start)
+
+
+def _set_step_size(optimizer: torch.optim.Optimizer, step_size: float) -> None:
+    for group in optimizer.param_groups:
+        group["lr"] = step_size
+
+
+def _check_loss(loss: object) -> None:
+    """A loss function's result must be a differentiable scalar tensor."""
+    if not isinstance(loss, torch.Tensor):
+        raise TypeError(f"loss_fn must return a torch.Tensor, got {type(loss).__name__}")
+    if loss.dim() != 0:
+        raise ValueError(f"loss_fn must return a scalar (shape ()), got shape {tuple(loss.shape)}")
+    if not loss.requires_grad:
+        raise ValueError("loss_fn returned a tensor with no gradient: it must depend on log_probs")

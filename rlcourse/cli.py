@@ -1,0 +1,179 @@
+"""The ``rlcourse`` command line: train, evaluate, video, reproduce, release and grade.
+
+    rlcourse train ALGO --env ENV_ID [--seed N] [--total-steps N] [--out DIR] [--set k=v ...]
+    rlcourse evaluate DIR [--episodes 100] [--seed N] [--json]
+    rlcourse video DIR --out FILE.mp4
+    rlcourse reproduce --list | ID [--quick] [--json] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from rlcourse.quick import is_quick
+
+
+class UsageError(Exception):
+    """A mistake in what the user typed: printed as one line, exit code 2."""
+
+
+def _train(args: argparse.Namespace) -> int:
+    import rlcourse  # noqa: F401  (registers the course's environments)
+    from rlcourse.algos.registry import build_config, get_algorithm, parse_overrides
+    from rlcourse.envs.vector import make_vector_env
+    from rlcourse.runs import save_run
+
+    try:
+        algorithm = get_algorithm(args.algo)
+        make_vector_env(args.env, 1).close()  # a clear error for an unknown id, before training
+        overrides = parse_overrides(algorithm.config_type(), args.set or [])
+        if args.seed is not None:
+            overrides["seed"] = args.seed
+        if args.total_steps is not None:
+            overrides["total_steps"] = args.total_steps
+        config = build_config(algorithm, args.env, overrides)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    if is_quick() and args.total_steps is None:
+        config.total_steps = max(config.total_steps // 20, 1_000)
+    out = Path(args.out or f"runs/{args.algo}-{args.env.replace('/', '-')}-seed{config.seed}")
+    result = algorithm.train()(config, progress=None if args.progress else False)
+    run_config = {"algo": args.algo, "env_id": args.env, "seed": config.seed,
+                  "quick": is_quick(), "config": dataclasses.asdict(config),
+                  "train_wall_s": round(result.wall_s, 3)}
+    save_run(out, run_config, result.log, result.checkpoint(), f"{args.algo} on {args.env}")
+    print(f"trained {args.algo} on {args.env} for {result.log.steps[-1] if result.log.steps else 0}"
+          f" steps in {result.wall_s:.1f} s; mean return of the last 100 episodes "
+          f"{result.log.recent_mean():.2f}; wrote {out}")
+    return 0
+
+
+def _load_agent(run_dir: str, deterministic: bool = True) -> tuple[Any, str]:
+    import rlcourse  # noqa: F401
+    from rlcourse.algos.registry import act_fn_from_checkpoint
+    from rlcourse.checkpoints import load_checkpoint
+    from rlcourse.runs import read_config
+
+    try:
+        config = read_config(run_dir)
+        checkpoint = load_checkpoint(Path(run_dir) / "model.pt")
+        return act_fn_from_checkpoint(checkpoint, config["env_id"], deterministic), config["env_id"]
+    except (FileNotFoundError, ValueError, KeyError) as error:
+        raise UsageError(str(error)) from None
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from rlcourse.evaluation import evaluate
+
+    if args.episodes < 1:
+        raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
+    act_fn, env_id = _load_agent(args.dir, deterministic=not args.stochastic)
+    result = evaluate(act_fn, env_id, episodes=args.episodes, seed=args.seed)
+    if args.json:
+        print(json.dumps(result.summary()))
+    else:
+        print(f"{env_id}: {result}")
+    return 0
+
+
+def _video(args: argparse.Namespace) -> int:
+    from rlcourse.video import record_frames, write_mp4
+
+    if not args.out.endswith(".mp4"):
+        raise UsageError(f"--out must name an .mp4 file, got {args.out!r}")
+    act_fn, env_id = _load_agent(args.dir)
+    frames, total = record_frames(act_fn, env_id, seed=args.seed, max_steps=args.max_steps,
+                                  width=args.width)
+    write_mp4(frames, args.out, fps=args.fps)
+    print(f"wrote {args.out}: {len(frames)} frames, episode return {total:.2f}")
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from rlcourse.reproduce import REPRODUCTIONS, run_reproduction
+
+    if args.list or args.id is None:
+        for reproduction in REPRODUCTIONS.values():
+            print(f"{reproduction.id:24s} {reproduction.title}")
+        return 0
+    try:
+        results = run_reproduction(args.id, quick=args.quick or is_quick(), out_dir=args.out)
+    except KeyError as error:
+        raise UsageError(error.args[0]) from None
+    if args.json:
+        print(json.dumps(results))
+    else:
+        print(json.dumps(results, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = argparse.ArgumentParser(prog="rlcourse", description="The rlcourse command line.")
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    train = commands.add_parser("train", help="train an agent and write a run directory")
+    train.add_argument("algo", help="algorithm, e.g. reinforce")
+    train.add_argument("--env", required=True, help="Gymnasium id, e.g. CartPole-v1")
+    train.add_argument("--seed", type=int)
+    train.add_argument("--total-steps", type=int)
+    train.add_argument("--out", help="run directory (default runs/ALGO-ENV-seedN)")
+    train.add_argument("--set", action="append", metavar="KEY=VALUE",
+                       help="override a hyperparameter (repeatable)")
+    train.add_argument("--no-progress", dest="progress", action="store_false",
+                       help="hide the progress bar")
+    train.set_defaults(func=_train)
+
+    evaluate = commands.add_parser("evaluate", help="evaluate a trained agent")
+    evaluate.add_argument("dir", help="run directory")
+    evaluate.add_argument("--episodes", type=int, default=100)
+    evaluate.add_argument("--seed", type=int, default=0)
+    evaluate.add_argument("--json", action="store_true")
+    evaluate.add_argument("--stochastic", action="store_true",
+                          help="sample actions instead of taking the most likely one")
+    evaluate.set_defaults(func=_evaluate)
+
+    video = commands.add_parser("video", help="record the trained agent as an MP4")
+    video.add_argument("dir", help="run directory")
+    video.add_argument("--out", required=True, help="FILE.mp4")
+    video.add_argument("--seed", type=int, default=0)
+    video.add_argument("--max-steps", type=int, default=500)
+    video.add_argument("--width", type=int, default=320)
+    video.add_argument("--fps", type=int, default=30)
+    video.set_defaults(func=_video)
+
+    reproduce = commands.add_parser("reproduce", help="regenerate a published figure or table")
+    reproduce.add_argument("id", nargs="?")
+    reproduce.add_argument("--list", action="store_true")
+    reproduce.add_argument("--quick", action="store_true")
+    reproduce.add_argument("--json", action="store_true")
+    reproduce.add_argument("--out", help="folder for the figure")
+    reproduce.set_defaults(func=_reproduce)
+
+    try:
+        from rlcourse.grading.cli import register_commands
+    except ModuleNotFoundError as error:  # the grading package is optional while it is built
+        if error.name not in ("rlcourse.grading", "rlcourse.grading.cli"):
+            raise
+    else:
+        register_commands(commands)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``rlcourse`` command."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as error:
+        print(f"rlcourse {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,35 @@
+"""Environments the course defines, registered with Gymnasium under ``rlcourse/``."""
+
+from gymnasium.envs.registration import register, registry
+
+from rlcourse.envs.continuous_cartpole import ContinuousCartPoleEnv
+from rlcourse.envs.short_corridor import ShortCorridorEnv
+
+__all__ = ["ContinuousCartPoleEnv", "ShortCorridorEnv"]
+
+if "rlcourse/ShortCorridor-v0" not in registry:
+    register(
+        id="rlcourse/ShortCorridor-v0",
+        entry_point="rlcourse.envs.short_corridor:ShortCorridorEnv",
+        max_episode_steps=1000,
+    )
+
+if "rlcourse/ContinuousCartPole-v0" not in registry:
+    register(
+        id="rlcourse/ContinuousCartPole-v0",
+        entry_point="rlcourse.envs.continuous_cartpole:ContinuousCartPoleEnv",
+        max_episode_steps=500,
+        reward_threshold=475.0,
+    )
+
+# --- lesson 04: the 19-state random walk (Sutton & Barto Example 7.1) ---
+from rlcourse.envs.random_walk import RandomWalkEnv  # noqa: E402
+
+__all__ += ["RandomWalkEnv"]
+
+if "rlcourse/RandomWalk19-v0" not in registry:
+    register(
+        id="rlcourse/RandomWalk19-v0",
+        entry_point="rlcourse.envs.random_walk:RandomWalkEnv",
+        max_episode_steps=1000,  # a walk from the centre lasts 100 steps on average
+    )

@@ -1,0 +1,80 @@
+"""Evaluation: N test episodes, summarised as the papers' tables do (mean, std, min, max)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from rlcourse.networks import Policy, observation_to_tensor
+
+ActFn = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """Summary of ``episodes`` test episodes; ``returns`` holds each episode's total reward."""
+
+    mean: float
+    std: float
+    min: float
+    max: float
+    episodes: int
+    returns: tuple[float, ...]
+
+    def summary(self) -> dict[str, float | int]:
+        """``{mean, std, min, max, episodes}`` as plain numbers (the CLI's ``--json``)."""
+        data = asdict(self)
+        del data["returns"]
+        return data
+
+    def __str__(self) -> str:
+        return (f"mean {self.mean:.2f} +- {self.std:.2f} (min {self.min:.2f}, max {self.max:.2f})"
+                f" over {self.episodes} episodes")
+
+
+def policy_act_fn(policy: Policy, observation_space: gym.Space, action_space: gym.Space,
+                  deterministic: bool = True) -> ActFn:
+    """Wrap a policy network as ``actions = act_fn(observations)`` on NumPy batches.
+
+    Continuous actions are clipped to the action space's bounds, as the environment requires.
+    """
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            actions = policy.act(observation_to_tensor(obs, observation_space), deterministic)
+        actions = actions.numpy()
+        if isinstance(action_space, gym.spaces.Box):
+            actions = np.clip(actions, action_space.low, action_space.high)
+        return actions
+
+    return act
+
+
+def evaluate(act_fn: ActFn, env_id: str, episodes: int = 100, seed: int = 0,
+             env_kwargs: dict | None = None) -> EvaluationResult:
+    """Run ``episodes`` test episodes and summarise their returns.
+
+    The episodes run side by side in a synchronous vector environment: copy ``i`` is reset once
+    with seed ``seed + i`` and only its first episode counts, so the result depends on ``seed``
+    alone. ``act_fn`` maps a batch of observations to a batch of actions.
+    """
+    if not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    envs = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="sync",
+                        **(env_kwargs or {}))
+    try:
+        obs, _ = envs.reset(seed=seed)
+        totals = np.zeros(episodes)
+        running = np.ones(episodes, dtype=bool)
+        while running.any():
+            obs, rewards, terminated, truncated, _ = envs.step(act_fn(obs))
+            totals += np.where(running, rewards, 0.0)
+            running &= ~(terminated | truncated)
+    finally:
+        envs.close()
+    return EvaluationResult(float(totals.mean()), float(totals.std()), float(totals.min()),
+                            float(totals.max()), episodes, tuple(float(x) for x in totals))

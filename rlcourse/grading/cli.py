@@ -1,0 +1,93 @@
+"""``rlcourse release`` and ``rlcourse grade``: the instructor's two commands.
+
+``register_commands(subparsers)`` adds them to the ``rlcourse`` command line; each parsed
+namespace carries ``func(args) -> exit code``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+REPOSITORY_ROOT = Path(__file__).resolve().parents[2]  # the folder that holds rlcourse/
+
+
+def register_commands(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``release`` and ``grade`` subcommands to ``subparsers``."""
+    release = subparsers.add_parser(
+        "release", help="generate exercises/ from solutions/",
+        description="Blank the solution blocks of solutions/*.ipynb into exercises/ "
+                    "(outputs cleared). With --check, write nothing and fail if out of date.")
+    release.add_argument("--check", action="store_true",
+                         help="only check that exercises/ is in sync (exit code 1 if not)")
+    release.add_argument("--solutions", type=Path, default=REPOSITORY_ROOT / "solutions",
+                         metavar="DIR", help="solved notebooks (default: %(default)s)")
+    release.add_argument("--exercises", type=Path, default=REPOSITORY_ROOT / "exercises",
+                         metavar="DIR", help="generated notebooks (default: %(default)s)")
+    release.set_defaults(func=run_release)
+
+    grade = subparsers.add_parser(
+        "grade", help="grade submitted notebooks in a sandbox",
+        description="Run each submitted notebook in a sandbox and grade its functions; "
+                    "writes DIR/grades.csv and DIR/feedback/STUDENT.md.")
+    grade.add_argument("submissions", nargs="+", type=Path, metavar="SUBMISSION",
+                       help="a notebook (student = file stem) or a folder of notebooks "
+                            "(student = folder name)")
+    grade.add_argument("--out", type=Path, required=True, metavar="DIR",
+                       help="output folder for grades.csv and feedback/")
+    grade.add_argument("--timeout", type=float, default=120.0, metavar="SECONDS",
+                       help="wall-clock limit per notebook (default: %(default)s)")
+    grade.add_argument("--jobs", type=int, default=1, metavar="N",
+                       help="notebooks graded at once (default: %(default)s)")
+    grade.add_argument("--seed", type=int, default=None, metavar="N",
+                       help="seed of the random cases (default: a fresh one)")
+    grade.add_argument("--solutions", type=Path, default=REPOSITORY_ROOT / "solutions",
+                       metavar="DIR", help="solved notebooks, source of the points "
+                                           "(default: %(default)s)")
+    grade.set_defaults(func=run_grade)
+
+
+def run_release(args: argparse.Namespace) -> int:
+    """``rlcourse release``: write (or with ``--check`` list) the out-of-date notebooks."""
+    from rlcourse.grading.release import ReleaseError, release
+
+    try:
+        changed = release(args.solutions, args.exercises, check=args.check)
+    except (FileNotFoundError, ReleaseError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if args.check:
+        if changed:
+            print(f"{len(changed)} exercise notebook(s) out of date with {args.solutions}; "
+                  "run `rlcourse release`:")
+            for path in changed:
+                print(f"  {path}")
+            return 1
+        print(f"{args.exercises} is in sync with {args.solutions}")
+        return 0
+    for path in changed:
+        print(f"{'wrote' if path.exists() else 'removed'} {path}")
+    if not changed:
+        print(f"{args.exercises} was already up to date")
+    return 0
+
+
+def run_grade(args: argparse.Namespace) -> int:
+    """``rlcourse grade``: grade the submissions and print each student's total."""
+    from rlcourse.grading.grade import TOTAL, grade
+
+    try:
+        rows = grade(args.submissions, args.out, timeout=args.timeout, jobs=args.jobs,
+                     seed=args.seed, solutions_dir=args.solutions)
+    except (FileNotFoundError, ValueError, PermissionError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    totals = [row for row in rows if row.exercise == TOTAL]
+    width = max([len("student")] + [len(row.student) for row in totals])
+    print(f"{'student':<{width}}  {'points':>8}  {'max':>6}  lessons")
+    for row in totals:
+        print(f"{row.student:<{width}}  {row.points:>8.2f}  {row.max_points:>6.2f}  "
+              f"{row.lesson or '-'}")
+    print(f"grades: {args.out / 'grades.csv'}, feedback: {args.out / 'feedback'}")
+    return 0

@@ -1,0 +1,556 @@
+"""Grade submitted notebooks: run each in a sandbox, score it in the grader's own process.
+
+A submission is a notebook (student id = its file stem) or a folder of notebooks (student id =
+the folder name). Each notebook is matched to a lesson, executed in a sandbox
+(``rlcourse.grading.sandbox``), and every exercise of that lesson is scored on its fixed cases
+plus random cases drawn here at grading time. The expected outputs come from the reference
+implementations, called in this process; the child only ever sends plain JSON data back, and
+only data that has exactly the shape of the expected output can pass. Points per exercise come
+from the instructor's ``solutions/`` notebook (never from the student's copy, whose metadata
+the student controls), with partial credit ``points * passed / total``.
+
+Output in ``out_dir``: ``grades.csv`` and ``feedback/<student>.md``.
+"""
+
+from __future__ import annotations
+
+import ast
+import csv
+import io
+import json
+import os
+import queue
+import re
+import secrets
+import zlib
+from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rlcourse.checkpoints import atomic_write_bytes
+from rlcourse.exercises import all_exercises
+from rlcourse.exercises.spec import Case, Exercise, describe_inputs
+from rlcourse.grading import sandbox
+from rlcourse.grading.sandbox import SandboxLimits, SandboxOutcome
+from rlcourse.progress import progress_bar
+
+PASSED, PARTIAL, FAILED = "passed", "partial", "failed"
+NOT_IMPLEMENTED, MISSING, ERROR = "not_implemented", "missing", "error"
+INVALID_NOTEBOOK, UNKNOWN_LESSON = "invalid_notebook", "unknown_lesson"
+TOTAL = "TOTAL"
+CSV_COLUMNS = ("student", "lesson", "exercise", "points", "max_points", "status", "message")
+DEFAULT_SOLUTIONS_DIR = sandbox.PACKAGE_ROOT / "solutions"
+MAX_NOTEBOOK_BYTES = 50 * 2**20
+# A case's own verdict, when the child reported an error for it.
+_CASE_STATUS = {"not_implemented": NOT_IMPLEMENTED, "wrong_output": FAILED, "error": ERROR,
+                "memory_limit": sandbox.MEMORY_LIMIT}
+
+
+@dataclass(frozen=True)
+class GradeRow:
+    """One line of ``grades.csv``: an exercise's score, or a student's ``TOTAL``."""
+
+    student: str
+    lesson: str
+    exercise: str
+    points: float
+    max_points: float
+    status: str
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class CaseVerdict:
+    """How one case went, for the feedback file."""
+
+    case: Case
+    status: str
+    message: str
+
+
+@dataclass
+class _NotebookResult:
+    student: str
+    file_name: str
+    lesson: str
+    rows: list[GradeRow]
+    verdicts: dict[str, list[CaseVerdict]] = field(default_factory=dict)
+
+
+@dataclass
+class _Job:
+    student: str
+    path: Path
+    data: bytes
+    lesson: str
+    cases: dict[str, list[Case]]
+    expected: dict[str, list[Any]]
+    points: dict[str, float]
+
+
+# --------------------------------------------------------------------------------------------
+# Public entry point
+# --------------------------------------------------------------------------------------------
+
+def grade(submissions: list[Path], out_dir: Path, timeout: float = 120, jobs: int = 1,
+          seed: int | None = None, *, solutions_dir: Path | None = None,
+          limits: SandboxLimits | None = None, show_progress: bool | None = None
+          ) -> list[GradeRow]:
+    """Grade ``submissions`` into ``out_dir/grades.csv`` and ``out_dir/feedback/*.md``.
+
+    Args:
+        submissions: notebooks and folders of notebooks (one folder per student).
+        out_dir: where the grades and feedback go (created; the sandboxes cannot write there
+            when the grader runs as root).
+        timeout: wall-clock seconds per notebook (its cells and its graded functions).
+        jobs: notebooks graded at once, each in its own sandbox (and uid, as root).
+        seed: seed of the random cases (per student and lesson); None draws a fresh one.
+        solutions_dir: the instructor's solved notebooks, source of each exercise's points
+            (default: ``solutions/`` of the repository; 1 point where none is given).
+        limits: sandbox resource limits (default ``SandboxLimits()``).
+        show_progress: the progress bar (None: only on a terminal or in a notebook).
+
+    Returns:
+        every row of ``grades.csv``: per student, one per graded exercise, then ``TOTAL``.
+    """
+    submissions = [Path(p) for p in submissions]
+    missing = [str(p) for p in submissions if not p.exists()]
+    if missing:
+        raise FileNotFoundError(f"no such submission: {', '.join(missing)} (give notebooks "
+                                "or folders of notebooks)")
+    if jobs < 1:
+        raise ValueError(f"jobs must be at least 1, got {jobs}")
+    if not timeout > 0:
+        raise ValueError(f"timeout must be a positive number of seconds, got {timeout}")
+    out_dir = Path(out_dir)
+    feedback_dir = _prepare_out_dir(out_dir)
+    limits = limits or SandboxLimits()
+    seed = secrets.randbits(63) if seed is None else seed
+    solutions_dir = DEFAULT_SOLUTIONS_DIR if solutions_dir is None else Path(solutions_dir)
+    if os.geteuid() == 0:
+        sandbox.become_subreaper()  # so the zombies of killed sandboxes can be reaped
+
+    results: list[_NotebookResult] = []
+    pending: list[_Job] = []
+    for student, path in _collect_notebooks(submissions):
+        prepared = _prepare(student, path, seed, solutions_dir)
+        if isinstance(prepared, _Job):
+            pending.append(prepared)
+        else:
+            results.append(prepared)
+
+    slots: queue.Queue[int] = queue.Queue()
+    for slot in range(jobs):
+        slots.put(slot)
+
+    def run(job: _Job) -> _NotebookResult:
+        slot = slots.get()
+        try:
+            outcome = sandbox.run_in_sandbox(
+                job.data, job.path.name, job.lesson,
+                {name: [c.inputs for c in cs] for name, cs in job.cases.items()}, timeout,
+                limits, sandbox.sandbox_uid(slot))
+        finally:
+            slots.put(slot)
+        return _score(job, outcome)
+
+    bar = progress_bar(len(pending), desc="grading", enabled=show_progress, unit="notebook")
+    try:
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
+            for future in as_completed([pool.submit(run, job) for job in pending]):
+                results.append(future.result())
+                bar.update(1)
+    finally:
+        bar.close()
+
+    rows, feedback = _assemble(results)
+    _write_outputs(out_dir, feedback_dir, rows, feedback)
+    return rows
+
+
+# --------------------------------------------------------------------------------------------
+# Finding notebooks and their lessons
+# --------------------------------------------------------------------------------------------
+
+def _prepare_out_dir(out_dir: Path) -> Path:
+    """Create ``out_dir`` and ``feedback/`` before any sandbox runs, and refuse a folder that
+    someone else controls (a symlink, or owned by another user) so no write can be redirected."""
+    feedback_dir = out_dir / "feedback"
+    for folder in (out_dir, feedback_dir):
+        folder.mkdir(parents=True, exist_ok=True)
+        info = folder.lstat()
+        if folder.is_symlink() or info.st_uid != os.geteuid():
+            raise PermissionError(f"{folder} must be a real folder owned by the grader's user "
+                                  "(it is a symlink or belongs to someone else)")
+    return feedback_dir
+
+
+def _collect_notebooks(submissions: list[Path]) -> list[tuple[str, Path | None]]:
+    """(student, notebook) pairs; ``None`` stands for a folder without any notebook."""
+    pairs: list[tuple[str, Path | None]] = []
+    for submission in submissions:
+        if submission.is_dir():
+            notebooks = sorted(p for p in submission.rglob("*.ipynb")
+                               if ".ipynb_checkpoints" not in p.parts and p.is_file())
+            student = submission.resolve().name
+            pairs.extend((student, p) for p in notebooks)
+            if not notebooks:
+                pairs.append((student, None))
+        else:
+            pairs.append((submission.stem, submission))
+    return pairs
+
+
+def _prepare(student: str, path: Path | None, seed: int,
+             solutions_dir: Path) -> _Job | _NotebookResult:
+    if path is None:
+        return _single_row(student, "", "", INVALID_NOTEBOOK,
+                           "the folder contains no .ipynb notebook")
+    try:
+        if path.stat().st_size > MAX_NOTEBOOK_BYTES:
+            raise ValueError(f"larger than {MAX_NOTEBOOK_BYTES // 2**20} MiB")
+        data = path.read_bytes()
+        notebook = _parse_notebook(data)
+    except (OSError, ValueError) as error:
+        return _single_row(student, path.name, "", INVALID_NOTEBOOK,
+                           f"{path.name} is not a readable Jupyter notebook: {error}")
+    lesson = identify_lesson(notebook, path.name)
+    if lesson is None:
+        lessons = ", ".join(sorted(_lessons()))
+        return _single_row(student, path.name, "", UNKNOWN_LESSON,
+                           f"{path.name} matches no lesson with exercises ({lessons}): keep "
+                           "the exercise notebook's cells, or its file name")
+    exercises = [e for e in all_exercises().values() if e.lesson == lesson]
+    rng = np.random.default_rng([seed, zlib.crc32(student.encode()), zlib.crc32(lesson.encode())])
+    cases = {e.name: [_plain_case(c) for c in e.cases() + e.random_cases(rng)]
+             for e in exercises}
+    # The expected outputs are computed here, by the real references, in the grader's process.
+    expected = {e.name: [e.call(e.reference, c.inputs) for c in cases[e.name]]
+                for e in exercises}
+    return _Job(student, path, data, lesson, cases, expected,
+                exercise_points(lesson, solutions_dir))
+
+
+def _parse_notebook(data: bytes) -> dict[str, Any]:
+    """The notebook as a dict; ``ValueError`` saying what is wrong with it otherwise."""
+    try:
+        notebook = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as error:
+        raise ValueError(f"not valid JSON ({type(error).__name__})") from None
+    if not isinstance(notebook, dict) or not isinstance(notebook.get("cells"), list):
+        raise ValueError("no list of cells (an nbformat 4 notebook is expected)")
+    if notebook.get("nbformat", 4) != 4:
+        raise ValueError(f"nbformat {notebook.get('nbformat')!r}, expected 4")
+    for number, cell in enumerate(notebook["cells"], 1):
+        source = cell.get("source", "") if isinstance(cell, dict) else None
+        if not isinstance(cell, dict) or not (isinstance(source, str) or (
+                isinstance(source, list) and all(isinstance(s, str) for s in source))):
+            raise ValueError(f"cell {number} is malformed")
+    return notebook
+
+
+def _lessons() -> dict[str, set[str]]:
+    lessons: dict[str, set[str]] = {}
+    for exercise in all_exercises().values():
+        lessons.setdefault(exercise.lesson, set()).add(exercise.name)
+    return lessons
+
+
+def identify_lesson(notebook: dict[str, Any], file_name: str) -> str | None:
+    """The lesson a submitted notebook belongs to, or None.
+
+    Tried in order, so a renamed file or stripped metadata still works: the nbgrader
+    ``grade_id`` of its cells (exercise names and ``check_<name>``), the file name (containing
+    a lesson stem such as ``02_reinforce``, or its name part ``reinforce``), and finally the
+    exercise functions it defines.
+    """
+    lessons = _lessons()
+    grade_ids = set()
+    for cell in notebook.get("cells", []):
+        nbgrader = (cell.get("metadata") or {}).get("nbgrader") if isinstance(
+            cell.get("metadata"), dict) else None
+        if isinstance(nbgrader, dict) and isinstance(nbgrader.get("grade_id"), str):
+            grade_ids.add(nbgrader["grade_id"].removeprefix("check_"))
+    by_ids = _best_overlap(lessons, grade_ids)
+    if by_ids:
+        return by_ids
+    stem = Path(file_name).stem.lower()
+    for lesson in sorted(lessons):
+        if lesson.lower() in stem:
+            return lesson
+    by_name = [lesson for lesson in lessons
+               if lesson.split("_", 1)[-1].lower() in stem]
+    if len(by_name) == 1:
+        return by_name[0]
+    return _best_overlap(lessons, _defined_functions(notebook))
+
+
+def _best_overlap(lessons: dict[str, set[str]], names: set[str]) -> str | None:
+    scores = {lesson: len(exercises & names) for lesson, exercises in lessons.items()}
+    best = max(scores.values(), default=0)
+    winners = [lesson for lesson, score in scores.items() if score == best]
+    return winners[0] if best > 0 and len(winners) == 1 else None
+
+
+def _defined_functions(notebook: dict[str, Any]) -> set[str]:
+    names: set[str] = set()
+    for cell in notebook.get("cells", []):
+        if cell.get("cell_type") != "code":
+            continue
+        source = cell.get("source", "")
+        source = "".join(source) if isinstance(source, list) else source
+        text = "\n".join("" if line.lstrip().startswith(("%", "!")) else line
+                         for line in source.splitlines())
+        try:
+            tree = ast.parse(text)
+        except (SyntaxError, ValueError, RecursionError, MemoryError):
+            continue
+        names.update(node.name for node in tree.body if isinstance(node, ast.FunctionDef))
+    return names
+
+
+def exercise_points(lesson: str, solutions_dir: Path) -> dict[str, float]:
+    """Points of each exercise of ``lesson``: the nbgrader ``points`` of its check cell in the
+    instructor's ``solutions_dir/<lesson>.ipynb``; 1 where the notebook or the value is missing."""
+    points = {e.name: 1.0 for e in all_exercises().values() if e.lesson == lesson}
+    path = Path(solutions_dir) / f"{lesson}.ipynb"
+    try:
+        notebook = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return points
+    for cell in notebook.get("cells", []):
+        nbgrader = cell.get("metadata", {}).get("nbgrader", {})
+        grade_id = nbgrader.get("grade_id", "")
+        name = grade_id.removeprefix("check_")
+        if nbgrader.get("grade") and grade_id.startswith("check_") and name in points:
+            value = nbgrader.get("points")
+            if isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 0:
+                points[name] = float(value)
+    return points
+
+
+def _plain_case(case: Case) -> Case:
+    # A JSON round trip: what the child receives is exactly what the parent scores against.
+    return Case(case.name, json.loads(json.dumps(case.inputs)), case.hint)
+
+
+def _single_row(student: str, file_name: str, lesson: str, status: str,
+                message: str) -> _NotebookResult:
+    return _NotebookResult(student, file_name, lesson,
+                           [GradeRow(student, lesson, "", 0.0, 0.0, status, message)])
+
+
+# --------------------------------------------------------------------------------------------
+# Scoring (in the grader's process)
+# --------------------------------------------------------------------------------------------
+
+def _score(job: _Job, outcome: SandboxOutcome) -> _NotebookResult:
+    result = _NotebookResult(job.student, job.path.name, job.lesson, [])
+    exercises = all_exercises()
+    for name, cases in job.cases.items():
+        row, verdicts = _score_exercise(job, exercises[name], cases, outcome)
+        result.rows.append(row)
+        result.verdicts[name] = verdicts
+    return result
+
+
+def _score_exercise(job: _Job, exercise: Exercise, cases: list[Case],
+                    outcome: SandboxOutcome) -> tuple[GradeRow, list[CaseVerdict]]:
+    points = job.points.get(exercise.name, 1.0)
+    report = outcome.reports.get(exercise.name, {"missing": False, "cases": {},
+                                                 "malformed": None})
+
+    def row(status: str, earned: float, message: str) -> GradeRow:
+        return GradeRow(job.student, job.lesson, exercise.name, round(earned, 4), points,
+                        status, message)
+
+    problem = outcome.malformed or report["malformed"]
+    if problem:
+        return row(ERROR, 0.0, f"the notebook's results were malformed ({problem}): "
+                   "no credit"), []
+    if report["missing"]:
+        return row(MISSING, 0.0, f"no function named {exercise.name} was defined (keep the "
+                   "name and the signature of the exercise)"), []
+    verdicts = [_judge_case(exercise, case, job.expected[exercise.name][index],
+                            report["cases"].get(index), outcome)
+                for index, case in enumerate(cases)]
+    passed = sum(v.status == PASSED for v in verdicts)
+    earned = points * passed / len(cases) if cases else 0.0
+    failures = [v for v in verdicts if v.status != PASSED]
+    if not failures:
+        return row(PASSED, earned, f"all {len(cases)} cases passed"), verdicts
+    first = failures[0]
+    message = f"{passed} of {len(cases)} cases passed; case '{first.case.name}': {first.message}"
+    if passed:
+        return row(PARTIAL, earned, message), verdicts
+    statuses = {v.status for v in failures}
+    for status in (sandbox.TIMEOUT, sandbox.OUTPUT_LIMIT, sandbox.MEMORY_LIMIT, sandbox.CRASHED,
+                   NOT_IMPLEMENTED, ERROR):
+        if status in statuses:
+            first = next(v for v in failures if v.status == status)
+            return row(status, 0.0, first.message), verdicts
+    return row(FAILED, 0.0, message), verdicts
+
+
+def _judge_case(exercise: Exercise, case: Case, expected: Any,
+                reported: tuple[str, Any] | None, outcome: SandboxOutcome) -> CaseVerdict:
+    if reported is None:
+        if outcome.status == sandbox.OK:
+            return CaseVerdict(case, ERROR, "no result came back for this case")
+        return CaseVerdict(case, outcome.status, outcome.message)
+    kind, value = reported
+    if kind != "output":
+        return CaseVerdict(case, _CASE_STATUS[kind], _clean(value))
+    try:
+        diagnosis = exercise.compare(case, expected, value)
+    except Exception:  # the data came from the sandbox: any shape is possible
+        return CaseVerdict(case, FAILED, "the returned data could not be compared "
+                           "(wrong structure)")
+    if diagnosis is None and not same_structure(expected, value):
+        # compare() trusts its input; a forged result must match the expected layout exactly.
+        return CaseVerdict(case, FAILED, "the returned data do not have the expected structure")
+    if diagnosis is None:
+        return CaseVerdict(case, PASSED, "")
+    return CaseVerdict(case, FAILED, _clean(diagnosis))
+
+
+def same_structure(expected: Any, got: Any) -> bool:
+    """True when ``got`` has exactly the layout of ``expected``: the same dict keys, list
+    lengths and kinds of leaves (numbers, booleans, strings, None)."""
+    if expected is None or isinstance(expected, bool):
+        return type(got) is type(expected)
+    if isinstance(expected, (int, float)):
+        return isinstance(got, (int, float)) and not isinstance(got, bool)
+    if isinstance(expected, str):
+        return isinstance(got, str)
+    if isinstance(expected, list):
+        return (isinstance(got, list) and len(got) == len(expected)
+                and all(same_structure(e, g) for e, g in zip(expected, got, strict=True)))
+    if isinstance(expected, dict):
+        return (isinstance(got, dict) and set(got) == set(expected)
+                and all(same_structure(expected[k], got[k]) for k in expected))
+    return False
+
+
+def _clean(text: Any, limit: int = 400) -> str:
+    """Student-influenced text on one line, without control characters, bounded."""
+    text = re.sub(r"[\x00-\x1f\x7f]+", " ", str(text)).strip()
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+# --------------------------------------------------------------------------------------------
+# Assembling and writing the outputs
+# --------------------------------------------------------------------------------------------
+
+def _assemble(results: list[_NotebookResult]) -> tuple[list[GradeRow], dict[str, str]]:
+    by_student: dict[str, list[_NotebookResult]] = {}
+    for result in results:
+        by_student.setdefault(result.student, []).append(result)
+    rows: list[GradeRow] = []
+    feedback: dict[str, str] = {}
+    for student in sorted(by_student):
+        kept = _best_per_lesson(by_student[student])
+        student_rows = [r for result in kept for r in result.rows]
+        earned = sum(r.points for r in student_rows)
+        possible = sum(r.max_points for r in student_rows)
+        status = PASSED if possible and earned >= possible else (PARTIAL if earned else FAILED)
+        lessons = ";".join(sorted({r.lesson for r in student_rows if r.lesson}))
+        total = GradeRow(student, lessons, TOTAL, round(earned, 4), possible, status, "")
+        rows.extend(student_rows + [total])
+        feedback[student] = _feedback_text(student, kept, total, by_student[student])
+    return rows, feedback
+
+
+def _best_per_lesson(results: list[_NotebookResult]) -> list[_NotebookResult]:
+    """One result per lesson (the best scoring notebook); ungraded notebooks are all kept."""
+    best: dict[str, _NotebookResult] = {}
+    kept: list[_NotebookResult] = []
+    for result in sorted(results, key=lambda r: r.file_name):
+        if not result.lesson:
+            kept.append(result)
+            continue
+        score = sum(r.points for r in result.rows)
+        if result.lesson not in best or score > sum(r.points for r in best[result.lesson].rows):
+            best[result.lesson] = result
+    return kept + [best[lesson] for lesson in sorted(best)]
+
+
+def _feedback_text(student: str, kept: list[_NotebookResult], total: GradeRow,
+                   submitted: list[_NotebookResult]) -> str:
+    lines = [f"# Feedback for {_clean(student)}", "",
+             f"**Total: {_fmt(total.points)} / {_fmt(total.max_points)}**", ""]
+    dropped = [r.file_name for r in submitted if r not in kept]
+    if dropped:
+        lines += [f"Other notebooks for the same lesson, not counted (a better one was): "
+                  f"{', '.join(_clean(name) for name in dropped)}", ""]
+    for result in kept:
+        lines.append(f"## {result.lesson or 'not graded'} ({_clean(result.file_name)})")
+        lines.append("")
+        for row in result.rows:
+            if not row.exercise:
+                lines += [f"{row.status}: {row.message}", ""]
+                continue
+            lines += [f"### {row.exercise}: {_fmt(row.points)} / {_fmt(row.max_points)} "
+                      f"({row.status})", ""]
+            verdicts = result.verdicts.get(row.exercise, [])
+            failures = [v for v in verdicts if v.status != PASSED]
+            if not verdicts:
+                lines += [row.message, ""]
+            elif not failures:
+                lines += [f"All {len(verdicts)} cases passed.", ""]
+            elif row.status != FAILED and len({v.message for v in failures}) == 1:
+                # Not implemented, timed out...: one sentence says it for every case.
+                count = f"{len(failures)} of {len(verdicts)} cases failed"
+                lines += [f"{count}: {failures[0].message}", ""]
+            else:
+                lines += _case_lines(failures) + [""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _case_lines(failures: list[CaseVerdict]) -> list[str]:
+    lines = []
+    for verdict in failures:
+        lines.append(f"- case '{_clean(verdict.case.name)}' ({verdict.status})")
+        lines.append(f"  - input: `{_clean(describe_inputs(verdict.case.inputs), 300)}`")
+        lines.append(f"  - {verdict.message}")
+        if verdict.case.hint and verdict.status == FAILED:
+            lines.append(f"  - hint: {verdict.case.hint}")
+    return lines
+
+
+def _fmt(value: float) -> str:
+    return f"{round(value, 3):g}"
+
+
+def _csv_text(value: str) -> str:
+    # A spreadsheet would run a cell starting with these as a formula (CSV injection).
+    return "'" + value if value[:1] in ("=", "+", "-", "@", "\t", "\r") else value
+
+
+def _write_outputs(out_dir: Path, feedback_dir: Path, rows: Iterable[GradeRow],
+                   feedback: dict[str, str]) -> None:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
+    for row in rows:
+        writer.writerow([_csv_text(row.student), row.lesson, row.exercise, _fmt(row.points),
+                         _fmt(row.max_points), row.status, _csv_text(row.message)])
+    atomic_write_bytes(out_dir / "grades.csv", buffer.getvalue().encode("utf-8"))
+    used: set[str] = set()
+    for student, text in feedback.items():
+        name = feedback_file_name(student, used)
+        used.add(name)
+        atomic_write_bytes(feedback_dir / name, text.encode("utf-8"))
+
+
+def feedback_file_name(student: str, taken: set[str] | None = None) -> str:
+    """``<student>.md`` made safe as a file name (and unique among ``taken``)."""
+    base = re.sub(r"[^A-Za-z0-9._-]", "_", student).lstrip(".") or "student"
+    name, number = f"{base}.md", 2
+    while taken and name in taken:
+        name, number = f"{base}-{number}.md", number + 1
+    return name

@@ -1,0 +1,315 @@
+"""Replay memories for DQN: a ring buffer of transitions, and a frame-efficient one for pixels.
+
+DQN (Mnih et al. 2015) learns from minibatches drawn uniformly from the last ``N`` transitions
+
+    D = {(s_j, a_j, r_j, s_{j+1}, terminated_j, truncated_j)},   (s, a, r, s') ~ U(D),
+
+which breaks the correlation between consecutive steps. Both memories here preallocate NumPy
+arrays of capacity ``N`` and write in a ring: insertion is O(1) and, once full, the oldest
+transition is overwritten. ``terminated`` (the MDP ended: no future reward) and ``truncated``
+(a time limit stopped the episode: the future still counts) are stored separately, and so is
+the next observation, so that a truncated transition can still bootstrap from ``s_{j+1}``.
+
+* ``ReplayBuffer`` stores whole observations: right for the small vector states of CartPole,
+  LunarLander or Flappy Bird's 12 features.
+* ``FrameStackReplay`` stores each 84x84 frame of a pixel episode once and rebuilds the stacks
+  ``s_j = (x_{j-3}, x_{j-2}, x_{j-1}, x_j)`` by index when it samples, so a transition costs
+  about one frame instead of the eight that two stored stacks would.
+* ``NStepAccumulator`` turns 1-step transitions from N lockstep environments into n-step ones
+  (the one place in the package where DQN's n-step returns are formed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+@dataclass(frozen=True)
+class ReplaySample:
+    """A minibatch of ``B`` transitions as tensors (``torch.from_numpy``: no copies)."""
+
+    obs: torch.Tensor  # (B, *obs_shape), the stored dtype (float32, or uint8 for pixels)
+    actions: torch.Tensor  # (B,) int64
+    rewards: torch.Tensor  # (B,) float32: r_j, or the n-step sum of discounted rewards
+    next_obs: torch.Tensor  # (B, *obs_shape): s_{j+1}, or s_{j+n}
+    terminated: torch.Tensor  # (B,) float32, 1.0 where s_{j+1} is terminal
+    truncated: torch.Tensor  # (B,) float32, 1.0 where a time limit cut the episode
+    n_steps: torch.Tensor  # (B,) float32: steps between obs and next_obs (1 for 1-step)
+
+
+def _check_capacity(capacity: int) -> None:
+    if not isinstance(capacity, int) or isinstance(capacity, bool) or capacity < 1:
+        raise ValueError(f"capacity must be a positive integer, got {capacity!r}")
+
+
+def _check_batch_size(batch_size: int, available: int) -> None:
+    if not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+    if available == 0:
+        raise ValueError("cannot sample from an empty replay memory: add transitions first")
+
+
+class ReplayBuffer:
+    """A ring buffer of ``capacity`` transitions with uniform, seeded minibatch sampling.
+
+    Args:
+        capacity: ``N``, the most transitions kept.
+        obs_shape: shape of one observation, e.g. ``(4,)`` for CartPole.
+        obs_dtype: dtype observations are stored in (float32 by default).
+        seed: seeds the generator that draws minibatch indices.
+    """
+
+    def __init__(self, capacity: int, obs_shape: tuple[int, ...],
+                 obs_dtype: np.dtype | type = np.float32, seed: int = 0) -> None:
+        _check_capacity(capacity)
+        self.capacity = capacity
+        self.obs_shape = tuple(int(d) for d in obs_shape)
+        self.obs = np.zeros((capacity, *self.obs_shape), dtype=obs_dtype)
+        self.next_obs = np.zeros_like(self.obs)
+        self.actions = np.zeros(capacity, dtype=np.int64)
+        self.rewards = np.zeros(capacity, dtype=np.float32)
+        self.terminated = np.zeros(capacity, dtype=np.float32)
+        self.truncated = np.zeros(capacity, dtype=np.float32)
+        self.n_steps = np.ones(capacity, dtype=np.float32)
+        self.position = 0  # the slot the next transition goes to
+        self.size = 0
+        self.rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+            next_obs: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
+            n_steps: np.ndarray | None = None) -> None:
+        """Append ``B`` transitions (a batch from a vector env; ``B`` may be 0).
+
+        Args:
+            obs, next_obs: ``(B, *obs_shape)``.
+            actions, rewards, terminated, truncated: ``(B,)``.
+            n_steps: ``(B,)`` steps from ``obs`` to ``next_obs`` (default 1).
+        """
+        obs = np.asarray(obs)
+        count = len(obs)
+        if obs.shape[1:] != self.obs_shape or np.shape(next_obs) != obs.shape:
+            raise ValueError(f"obs and next_obs must have shape (B, {self.obs_shape}), got "
+                             f"{obs.shape} and {np.shape(next_obs)}")
+        for name, values in (("actions", actions), ("rewards", rewards),
+                             ("terminated", terminated), ("truncated", truncated)):
+            if np.shape(values) != (count,):
+                raise ValueError(f"{name} must have shape ({count},), got {np.shape(values)}")
+        if count > self.capacity:
+            raise ValueError(f"cannot add {count} transitions at once to a memory of capacity "
+                             f"{self.capacity}")
+        slots = (self.position + np.arange(count)) % self.capacity
+        self.obs[slots] = obs
+        self.next_obs[slots] = next_obs
+        self.actions[slots] = actions
+        self.rewards[slots] = rewards
+        self.terminated[slots] = terminated
+        self.truncated[slots] = truncated
+        self.n_steps[slots] = 1 if n_steps is None else n_steps
+        self.position = (self.position + count) % self.capacity
+        self.size = min(self.size + count, self.capacity)
+
+    def sample(self, batch_size: int) -> ReplaySample:
+        """``batch_size`` transitions drawn uniformly with replacement from the stored ones."""
+        _check_batch_size(batch_size, self.size)
+        index = self.rng.integers(0, self.size, size=batch_size)
+        return ReplaySample(
+            obs=torch.from_numpy(self.obs[index]),
+            actions=torch.from_numpy(self.actions[index]),
+            rewards=torch.from_numpy(self.rewards[index]),
+            next_obs=torch.from_numpy(self.next_obs[index]),
+            terminated=torch.from_numpy(self.terminated[index]),
+            truncated=torch.from_numpy(self.truncated[index]),
+            n_steps=torch.from_numpy(self.n_steps[index]),
+        )
+
+    def bytes_per_transition(self) -> float:
+        """Memory of the preallocated arrays divided by the capacity."""
+        arrays = (self.obs, self.next_obs, self.actions, self.rewards, self.terminated,
+                  self.truncated, self.n_steps)
+        return sum(a.nbytes for a in arrays) / self.capacity
+
+
+class FrameStackReplay:
+    """Replay for stacked pixel observations that stores every frame once.
+
+    Slot ``i`` holds frame ``x_i`` and, once the agent has acted on it, the transition
+    ``(a_i, r_i, terminated_i, truncated_i)``; its states are rebuilt at sampling time:
+
+        s_i = (x_{i-3}, ..., x_i),   s_{i+1} = (x_{i-2}, ..., x_{i+1}),
+
+    where a frame from before the episode's first frame is replaced by that first frame (as
+    ``rlcourse.pixels.FrameStack`` pads at reset), so a stack never crosses an episode start.
+    An episode of ``T`` steps takes ``T + 1`` slots: the final frame has no action.
+
+    Use: ``start_episode(obs)`` after every reset, then ``add(action, reward, next_obs,
+    terminated, truncated)`` after every step. One environment at a time.
+
+    Args:
+        capacity: number of frame slots (about the number of transitions kept).
+        frame_shape: ``(H, W)`` of one frame, ``(84, 84)`` for DQN.
+        stack: frames per observation, 4 for DQN.
+        seed: seeds the generator that draws minibatch indices.
+    """
+
+    def __init__(self, capacity: int, frame_shape: tuple[int, int] = (84, 84), stack: int = 4,
+                 seed: int = 0) -> None:
+        _check_capacity(capacity)
+        if not isinstance(stack, int) or stack < 1:
+            raise ValueError(f"stack must be a positive integer, got {stack!r}")
+        if capacity <= stack:
+            raise ValueError(f"capacity ({capacity}) must exceed the stack size ({stack})")
+        self.capacity, self.stack = capacity, stack
+        self.frame_shape = tuple(int(d) for d in frame_shape)
+        self.frames = np.zeros((capacity, *self.frame_shape), dtype=np.uint8)
+        self.actions = np.zeros(capacity, dtype=np.int64)
+        self.rewards = np.zeros(capacity, dtype=np.float32)
+        self.terminated = np.zeros(capacity, dtype=np.float32)
+        self.truncated = np.zeros(capacity, dtype=np.float32)
+        # Which episode a slot's frame belongs to and when it was written (a global counter):
+        # together they tell whether slot i-k still holds frame x_{i-k} of the same episode.
+        self.episode = np.full(capacity, -1, dtype=np.int64)
+        self.written_at = np.full(capacity, -1, dtype=np.int64)
+        self.has_transition = np.zeros(capacity, dtype=bool)
+        self.current = -1  # slot of the newest frame (the one the agent acts on next)
+        self.writes = 0
+        self.episodes = 0
+        self.rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return int(self.has_transition.sum())
+
+    def _check_obs(self, obs: np.ndarray, name: str) -> np.ndarray:
+        obs = np.asarray(obs)
+        expected = (self.stack, *self.frame_shape)
+        if obs.shape != expected or obs.dtype != np.uint8:
+            raise ValueError(f"{name} must be a uint8 array of shape {expected} (one stacked "
+                             f"observation), got {obs.dtype} {obs.shape}")
+        return obs
+
+    def _write_frame(self, frame: np.ndarray) -> None:
+        slot = self.writes % self.capacity
+        self.frames[slot] = frame
+        self.episode[slot] = self.episodes
+        self.written_at[slot] = self.writes
+        self.has_transition[slot] = False  # the old transition here lost its frame
+        self.current = slot
+        self.writes += 1
+
+    def start_episode(self, obs: np.ndarray) -> None:
+        """Store the first frame of a new episode: the newest frame of the reset stack ``obs``
+        ``(stack, H, W)`` uint8."""
+        obs = self._check_obs(obs, "obs")
+        self.episodes += 1
+        self._write_frame(obs[-1])
+
+    def add(self, action: int, reward: float, next_obs: np.ndarray, terminated: bool,
+            truncated: bool) -> None:
+        """Record the step taken from the newest frame: ``next_obs`` is the stack
+        ``(stack, H, W)`` the environment returned; only its newest frame is stored."""
+        if self.current < 0:
+            raise RuntimeError("call start_episode(obs) after reset, before add()")
+        next_obs = self._check_obs(next_obs, "next_obs")
+        slot = self.current
+        self.actions[slot] = action
+        self.rewards[slot] = reward
+        self.terminated[slot] = float(terminated)
+        self.truncated[slot] = float(truncated)
+        self._write_frame(next_obs[-1])
+        self.has_transition[slot] = True  # after the write: it may not be overwritten now
+
+    def stack_indices(self, slots: np.ndarray) -> np.ndarray:
+        """Slot indices ``(B, stack)`` of the frames of ``s_i`` for each slot ``i`` in ``slots``,
+        oldest first, repeating the episode's first frame where the stack would cross it."""
+        slots = np.asarray(slots, dtype=np.int64)
+        offsets = np.arange(self.stack - 1, -1, -1)  # stack-1, ..., 1, 0
+        candidates = (slots[:, None] - offsets[None, :]) % self.capacity
+        same_frame = ((self.episode[candidates] == self.episode[slots][:, None])
+                      & (self.written_at[candidates]
+                         == self.written_at[slots][:, None] - offsets[None, :]))
+        # Walk from the newest frame back: where a frame is not this episode's, repeat the
+        # oldest valid one (validity only ever shrinks going back, so this is the first frame).
+        for k in range(self.stack - 2, -1, -1):
+            candidates[:, k] = np.where(same_frame[:, k], candidates[:, k], candidates[:, k + 1])
+        return candidates
+
+    def sample(self, batch_size: int) -> ReplaySample:
+        """``batch_size`` transitions drawn uniformly with replacement; states ``(B, stack, H,
+        W)`` uint8 rebuilt from the frames."""
+        valid = np.flatnonzero(self.has_transition)
+        _check_batch_size(batch_size, len(valid))
+        slots = valid[self.rng.integers(0, len(valid), size=batch_size)]
+        next_slots = (slots + 1) % self.capacity
+        return ReplaySample(
+            obs=torch.from_numpy(self.frames[self.stack_indices(slots)]),
+            actions=torch.from_numpy(self.actions[slots]),
+            rewards=torch.from_numpy(self.rewards[slots]),
+            next_obs=torch.from_numpy(self.frames[self.stack_indices(next_slots)]),
+            terminated=torch.from_numpy(self.terminated[slots]),
+            truncated=torch.from_numpy(self.truncated[slots]),
+            n_steps=torch.ones(batch_size),
+        )
+
+    def bytes_per_transition(self) -> float:
+        """Memory of the preallocated arrays divided by the capacity: about one frame
+        (``H * W`` bytes) plus a few dozen bytes of bookkeeping."""
+        arrays = (self.frames, self.actions, self.rewards, self.terminated, self.truncated,
+                  self.episode, self.written_at, self.has_transition)
+        return sum(a.nbytes for a in arrays) / self.capacity
+
+
+class NStepAccumulator:
+    """Turns the 1-step transitions of ``num_envs`` lockstep environments into n-step ones.
+
+    For each environment it keeps the last ``n`` steps; once ``n`` are pending, the oldest
+    becomes
+
+        (s_t, a_t, G = sum_{k=0}^{m-1} gamma^k r_{t+k}, s_{t+m}, terminated, truncated, m)
+
+    with ``m = n``. When an episode ends every pending step is emitted with a shorter ``m``
+    (ending at the final observation), so n-step targets never reach into the next episode.
+    The DQN target is then ``G + gamma^m (1 - terminated) max_a Q'(s_{t+m}, a)``.
+    """
+
+    def __init__(self, n: int, gamma: float, num_envs: int) -> None:
+        if not isinstance(n, int) or n < 1:
+            raise ValueError(f"n must be a positive integer, got {n!r}")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+        self.n, self.gamma = n, gamma
+        self.pending: list[list[tuple]] = [[] for _ in range(num_envs)]
+
+    def add(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+            next_obs: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
+            valid: np.ndarray) -> tuple[np.ndarray, ...] | None:
+        """Take one vector step (arrays ``(num_envs, ...)``; ``valid`` masks out the steps
+        that only reset an environment) and return the finished n-step transitions as
+        ``(obs, actions, returns, next_obs, terminated, truncated, n_steps)`` arrays, or None."""
+        finished = []
+        for env in np.flatnonzero(valid):
+            queue = self.pending[env]
+            queue.append((obs[env], actions[env], float(rewards[env])))
+            ended = bool(terminated[env] or truncated[env])
+            if len(queue) < self.n and not ended:
+                continue
+            emit = queue if ended else queue[:1]
+            for first in range(len(emit)):
+                steps = queue[first:]
+                discounted = sum(self.gamma**k * step[2] for k, step in enumerate(steps))
+                finished.append((steps[0][0], steps[0][1], discounted, next_obs[env],
+                                 bool(terminated[env]) if ended else False,
+                                 bool(truncated[env]) if ended else False, len(steps)))
+            self.pending[env] = [] if ended else queue[1:]
+        if not finished:
+            return None
+        columns = list(zip(*finished, strict=True))
+        return (np.stack(columns[0]), np.asarray(columns[1]),
+                np.asarray(columns[2], dtype=np.float32), np.stack(columns[3]),
+                np.asarray(columns[4], dtype=np.float32),
+                np.asarray(columns[5], dtype=np.float32),
+                np.asarray(columns[6], dtype=np.float32))

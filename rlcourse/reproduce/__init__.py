@@ -1,0 +1,60 @@
+"""Reproductions of published figures and tables, run with this package's code.
+
+Each reproduction is a function ``run(quick, out_dir) -> dict`` returning plain data (our
+numbers beside the published ones) and, when ``out_dir`` is given, writing its figure there.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Reproduction:
+    """A published figure or table and the function that regenerates it."""
+
+    id: str
+    title: str
+    module: str
+    function: str
+
+    def runner(self) -> Callable[..., dict[str, Any]]:
+        """The ``run(quick: bool, out_dir: Path | None) -> dict`` function."""
+        return getattr(importlib.import_module(self.module), self.function)
+
+
+REPRODUCTIONS: dict[str, Reproduction] = {
+    r.id: r for r in [
+        Reproduction("sutton-barto-13.1",
+                     "Sutton & Barto Figure 13.1: REINFORCE on the short corridor",
+                     "rlcourse.reproduce.sutton_barto", "figure_13_1"),
+        Reproduction("sutton-barto-13.2",
+                     "Sutton & Barto Figure 13.2: REINFORCE with and without a baseline",
+                     "rlcourse.reproduce.sutton_barto", "figure_13_2"),
+        # lesson 04
+        Reproduction("sutton-barto-7.2",
+                     "Sutton & Barto Figure 7.2: n-step TD on the 19-state random walk",
+                     "rlcourse.reproduce.sutton_barto_7_2", "figure_7_2"),
+    ]
+}
+
+
+def get_reproduction(reproduction_id: str) -> Reproduction:
+    """The reproduction called ``reproduction_id``; a clear error listing the valid ids."""
+    if reproduction_id not in REPRODUCTIONS:
+        raise KeyError(f"unknown reproduction {reproduction_id!r}; choose one of: "
+                       f"{', '.join(REPRODUCTIONS)}")
+    return REPRODUCTIONS[reproduction_id]
+
+
+def run_reproduction(reproduction_id: str, quick: bool = False,
+                     out_dir: str | Path | None = None) -> dict[str, Any]:
+    """Run one reproduction and return its results as plain data."""
+    reproduction = get_reproduction(reproduction_id)
+    if out_dir is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+    return reproduction.runner()(quick=quick, out_dir=None if out_dir is None else Path(out_dir))

@@ -1,0 +1,1 @@
+"""Maintainer tools: executing the lecture notebooks."""

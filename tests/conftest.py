@@ -1,0 +1,5 @@
+"""Shared test setup: headless plotting (rendering is set up by ``import rlcourse``)."""
+
+import os
+
+os.environ.setdefault("MPLBACKEND", "Agg")

@@ -1,0 +1,73 @@
+"""The command line, end to end on small budgets."""
+
+import csv
+import json
+
+import pytest
+
+from rlcourse.cli import main
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "cartpole"
+    assert main(["train", "reinforce", "--env", "CartPole-v1", "--seed", "3", "--total-steps",
+                 "2000", "--out", str(out), "--set", "hidden_sizes=16", "--no-progress"]) == 0
+    return out
+
+
+def test_train_writes_a_complete_run_directory(run_dir):
+    assert {p.name for p in run_dir.iterdir()} == {"config.json", "metrics.csv", "model.pt",
+                                                   "curve.png"}
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["algo"] == "reinforce" and config["seed"] == 3
+    assert config["config"]["hidden_sizes"] == [16]
+    rows = list(csv.DictReader(open(run_dir / "metrics.csv")))
+    assert rows and set(rows[0]) >= {"step", "episode", "return", "length", "wall_s"}
+    assert [int(r["episode"]) for r in rows] == list(range(1, len(rows) + 1))
+
+
+def test_evaluate_json(run_dir, capsys):
+    assert main(["evaluate", str(run_dir), "--episodes", "5", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert set(summary) == {"mean", "std", "min", "max", "episodes"}
+    assert summary["episodes"] == 5 and summary["min"] <= summary["mean"] <= summary["max"]
+
+
+def test_video(run_dir, tmp_path, capsys):
+    out = tmp_path / "agent.mp4"
+    assert main(["video", str(run_dir), "--out", str(out), "--max-steps", "30"]) == 0
+    assert out.stat().st_size > 1000
+    assert out.read_bytes()[4:8] == b"ftyp"  # an MP4 container
+
+
+def test_reproduce_list_and_quick_json(tmp_path, capsys):
+    assert main(["reproduce", "--list"]) == 0
+    listed = capsys.readouterr().out
+    assert "sutton-barto-13.1" in listed and "sutton-barto-13.2" in listed
+    assert main(["reproduce", "sutton-barto-13.1", "--quick", "--json", "--out",
+                 str(tmp_path)]) == 0
+    results = json.loads(capsys.readouterr().out)
+    assert results["v_star"] == pytest.approx(-11.657, abs=1e-3)
+    assert results["final_mean_return"] < 0
+    assert (tmp_path / "figure_13_1.png").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["train", "dqnn", "--env", "CartPole-v1"], "unknown algorithm 'dqnn'; choose one of"),
+        (["train", "reinforce", "--env", "CartPol-v1"], "Did you mean CartPole-v1"),
+        (["train", "reinforce", "--env", "CartPole-v1", "--set", "alpah=1"],
+         "unknown hyperparameter 'alpah'; accepted: "),
+        (["train", "reinforce", "--env", "CartPole-v1", "--set", "gamma=high"],
+         "gamma takes a value of type float"),
+        (["train", "reinforce", "--env", "CartPole-v1", "--set", "gamma=2"],
+         "gamma must lie in [0, 1]"),
+        (["evaluate", "."], "is not a run directory"),
+        (["reproduce", "figure-1"], "unknown reproduction 'figure-1'; choose one of"),
+    ],
+)
+def test_bad_input_gets_a_clear_error(argv, message, capsys):
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err

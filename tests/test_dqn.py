@@ -1,0 +1,259 @@
+"""DQN: targets by hand, the network heads, the pixel pipeline, determinism, the CLI, the shipped
+LunarLander agent and the CartPole learning test."""
+
+import json
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+import rlcourse.envs.flappy  # noqa: F401  (registers the Flappy Bird ids)
+from rlcourse.algos.dqn import (
+    DEFAULTS,
+    DQNConfig,
+    DuelingHead,
+    QNetwork,
+    act_fn_from_checkpoint,
+    epsilon_greedy,
+    linear_epsilon,
+    q_network_spec_for,
+    soft_update,
+    td_target,
+    train,
+)
+from rlcourse.cli import main
+from rlcourse.evaluation import evaluate
+from rlcourse.pixels import (
+    FLAPPY_BIRD_GROUND_ROW,
+    flappy_bird_background,
+    make_flappy_bird_pixels,
+    preprocess_frame,
+)
+
+AGENTS = Path(__file__).resolve().parents[1] / "notebooks" / "agents"
+
+
+class TableQ(nn.Module):
+    """A fake Q-network: observation ``[i]`` has the Q-values in row ``i`` of ``table``."""
+
+    def __init__(self, table):
+        super().__init__()
+        self.table = torch.tensor(table, dtype=torch.float32)
+
+    def forward(self, obs):
+        return self.table[obs[:, 0].long()]
+
+
+def test_td_target_by_hand_terminated_and_truncated():
+    target_net = TableQ([[1.0, 3.0], [2.0, -1.0]])
+    rewards = torch.tensor([1.0, 1.0, 0.5])
+    next_obs = torch.tensor([[0.0], [0.0], [1.0]])
+    terminated = torch.tensor([0.0, 1.0, 0.0])  # row 2 is truncated: it still bootstraps
+    y = td_target(rewards, next_obs, terminated, torch.ones(3), 0.9, target_net)
+    torch.testing.assert_close(y, torch.tensor([1.0 + 0.9 * 3.0, 1.0, 0.5 + 0.9 * 2.0]))
+    # n-step rows: gamma^n discounts the bootstrap.
+    y = td_target(rewards[:1], next_obs[:1], terminated[:1], torch.tensor([3.0]), 0.9, target_net)
+    torch.testing.assert_close(y, torch.tensor([1.0 + 0.9**3 * 3.0]))
+
+
+def test_double_dqn_target_by_hand():
+    target_net = TableQ([[1.0, 3.0], [2.0, -1.0]])
+    online_net = TableQ([[5.0, 0.0], [0.0, 4.0]])  # prefers action 0 in s'=0, action 1 in s'=1
+    rewards, next_obs = torch.tensor([1.0, 1.0]), torch.tensor([[0.0], [1.0]])
+    y = td_target(rewards, next_obs, torch.zeros(2), torch.ones(2), 0.5, target_net, online_net)
+    # the online net picks, the target net values: Q'(0, 0) = 1, Q'(1, 1) = -1
+    torch.testing.assert_close(y, torch.tensor([1.0 + 0.5 * 1.0, 1.0 + 0.5 * -1.0]))
+
+
+def test_dueling_head_shape_and_mean_zero_advantage():
+    torch.manual_seed(0)
+    head = DuelingHead(features=8, num_actions=3)
+    features = torch.randn(5, 8)
+    q = head(features)
+    assert q.shape == (5, 3)
+    # Q - V is the centred advantage: it averages to zero over the actions.
+    torch.testing.assert_close((q - head.value(features)).mean(dim=1), torch.zeros(5))
+    spec = {"kind": "mlp", "obs_shape": [4], "num_actions": 2, "hidden_sizes": [16],
+            "dueling": True}
+    assert QNetwork(spec)(torch.zeros(7, 4)).shape == (7, 2)
+
+
+def test_linear_epsilon_schedule():
+    assert linear_epsilon(0, 1000, 1.0, 0.1, 0.5) == 1.0
+    assert linear_epsilon(250, 1000, 1.0, 0.1, 0.5) == pytest.approx(0.55)
+    assert linear_epsilon(900, 1000, 1.0, 0.1, 0.5) == pytest.approx(0.1)
+
+
+def test_epsilon_greedy_is_greedy_at_zero_and_uniform_at_one():
+    q_net = TableQ([[0.0, 1.0, 0.0], [2.0, 0.0, 0.0]])
+    obs = np.array([[0.0], [1.0]] * 50, dtype=np.float32)
+    rng = np.random.default_rng(0)
+    assert epsilon_greedy(q_net, obs, 0.0, 3, rng).tolist() == [1, 0] * 50
+    random_actions = epsilon_greedy(q_net, obs, 1.0, 3, rng)
+    assert set(random_actions.tolist()) == {0, 1, 2}
+
+
+def test_soft_and_hard_target_updates():
+    online, target = nn.Linear(2, 1), nn.Linear(2, 1)
+    before = target.weight.detach().clone()
+    soft_update(target, online, 0.25)
+    torch.testing.assert_close(target.weight, 0.75 * before + 0.25 * online.weight.detach())
+    soft_update(target, online, 1.0)
+    torch.testing.assert_close(target.weight, online.weight.detach())
+
+
+def test_network_spec_picks_mlp_or_conv_and_rejects_the_rest():
+    assert q_network_spec_for(gym.spaces.Box(-1, 1, (4,)), gym.spaces.Discrete(2),
+                              [8])["kind"] == "mlp"
+    frames = gym.spaces.Box(0, 255, (4, 84, 84), dtype=np.uint8)
+    spec = q_network_spec_for(frames, gym.spaces.Discrete(2), [8])
+    assert spec["kind"] == "conv"
+    assert QNetwork(spec)(torch.zeros(3, 4, 84, 84, dtype=torch.uint8)).shape == (3, 2)
+    with pytest.raises(ValueError, match="Discrete action space"):
+        q_network_spec_for(gym.spaces.Box(-1, 1, (4,)), gym.spaces.Box(-1, 1, (1,)), [8])
+
+
+def test_invalid_hyperparameters_are_named():
+    with pytest.raises(ValueError, match="tau must lie in"):
+        train(DQNConfig(tau=0.0), progress=False)
+    with pytest.raises(ValueError, match="buffer_size must be at least batch_size"):
+        train(DQNConfig(buffer_size=8, batch_size=32), progress=False)
+
+
+def short_config(**changes):
+    values = {**DEFAULTS["CartPole-v1"], "total_steps": 3_000, "learning_starts": 500,
+              "seed": 5, **changes}
+    return DQNConfig(**values)
+
+
+def test_same_seed_same_metrics():
+    first, second = train(short_config(), progress=False), train(short_config(), progress=False)
+    assert first.log.returns == second.log.returns and first.log.steps == second.log.steps
+    for name, tensor in first.q_net.state_dict().items():
+        torch.testing.assert_close(tensor, second.q_net.state_dict()[name])
+    assert train(short_config(seed=6), progress=False).log.returns != first.log.returns
+
+
+def test_every_option_trains_and_counts_steps():
+    result = train(short_config(total_steps=1_500, dueling=True, double=False, n_step=1,
+                                tau=0.01, loss="mse"), progress=False)
+    assert sum(result.log.lengths) == result.log.steps[-1]  # reset-only steps are not counted
+    checkpoint = result.checkpoint()
+    assert checkpoint["algo"] == "dqn" and checkpoint["network_spec"]["dueling"]
+    act = act_fn_from_checkpoint(checkpoint, "CartPole-v1")
+    assert act(np.zeros((3, 4), dtype=np.float32)).shape == (3,)
+
+
+# --- the pixel pipeline, on real Flappy Bird frames -------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def flappy_frames():
+    """RGB frames of a short real episode, and the pixel pipeline's stacks of the same one."""
+    raw = gym.make("FlappyBird-v0", render_mode="rgb_array", use_lidar=False)
+    pipeline = make_flappy_bird_pixels()
+    raw.reset(seed=3)
+    first, _ = pipeline.reset(seed=3)
+    frames, stacks = [raw.render()], [first]
+    for t in range(12):
+        action = int(t % 6 == 0)
+        raw.step(action)
+        frames.append(raw.render())
+        stacks.append(pipeline.step(action)[0])
+    raw.close()
+    yield frames, stacks, pipeline
+    pipeline.close()
+
+
+def test_preprocessing_shapes_and_dtype(flappy_frames):
+    frames, stacks, pipeline = flappy_frames
+    assert frames[0].shape == (512, 288, 3)
+    grey = preprocess_frame(frames[0], FLAPPY_BIRD_GROUND_ROW)
+    assert grey.shape == (84, 84) and grey.dtype == np.uint8
+    assert pipeline.observation_space.shape == (4, 84, 84)
+    assert all(s.shape == (4, 84, 84) and s.dtype == np.uint8 for s in stacks)
+    with pytest.raises(ValueError, match=r"RGB frame of shape \(H, W, 3\) uint8"):
+        preprocess_frame(frames[0][..., 0])
+
+
+def test_background_is_removed(flappy_frames):
+    frames, stacks, _ = flappy_frames
+    background = preprocess_frame(flappy_bird_background(), FLAPPY_BIRD_GROUND_ROW)
+    newest = stacks[-1][-1]
+    assert (preprocess_frame(frames[-1], FLAPPY_BIRD_GROUND_ROW) > 0).mean() > 0.95  # raw: sky
+    assert 0.01 < (newest > 0).mean() < 0.4  # after subtraction: only the bird and the pipes
+    # The bird: bright pixels around column 0.2 * 84 (it flies at x = 0.2 * 288).
+    assert newest[:, 10:25].max() > 50
+    # An empty scene subtracts to nothing.
+    assert np.abs(background.astype(int) - background.astype(int)).max() == 0
+
+
+def test_frames_stack_oldest_first_and_reset_repeats_the_first(flappy_frames):
+    _, stacks, pipeline = flappy_frames
+    first = stacks[0]
+    assert all(np.array_equal(first[k], first[0]) for k in range(4))  # reset: four copies
+    for previous, current in zip(stacks[:-1], stacks[1:], strict=True):
+        np.testing.assert_array_equal(current[:3], previous[1:])  # shifts by one frame
+    assert not np.array_equal(stacks[-1][3], stacks[-1][0])  # the bird and the pipes moved
+    again, _ = pipeline.reset(seed=3)
+    np.testing.assert_array_equal(again, first)  # same seed, same first stack
+
+
+def test_dqn_trains_from_pixels_briefly():
+    config = DQNConfig(**{**DEFAULTS["rlcourse/FlappyBirdPixels-v0"], "env_id":
+                          "rlcourse/FlappyBirdPixels-v0", "total_steps": 1_200,
+                          "learning_starts": 600, "buffer_size": 2_000, "seed": 0})
+    result = train(config, progress=False)
+    assert len(result.log) >= 5 and result.checkpoint()["network_spec"]["kind"] == "conv"
+    act = act_fn_from_checkpoint(result.checkpoint(), "rlcourse/FlappyBirdPixels-v0")
+    assert act(np.zeros((2, 4, 84, 84), dtype=np.uint8)).shape == (2,)
+
+
+def test_flappy_bird_vector_id_has_the_features_and_a_time_limit():
+    env = gym.make("rlcourse/FlappyBirdVector-v0")
+    assert env.observation_space.shape == (12,) and env.spec.max_episode_steps == 10_000
+    env.close()
+
+
+# --- the command line and the shipped agent ---------------------------------------------------
+
+
+def test_cli_train_and_evaluate(tmp_path, capsys):
+    out = tmp_path / "dqn-cartpole"
+    assert main(["train", "dqn", "--env", "CartPole-v1", "--total-steps", "2000", "--out",
+                 str(out), "--no-progress"]) == 0
+    assert {p.name for p in out.iterdir()} == {"config.json", "metrics.csv", "model.pt",
+                                               "curve.png"}
+    assert json.loads((out / "config.json").read_text())["algo"] == "dqn"
+    capsys.readouterr()
+    assert main(["evaluate", str(out), "--episodes", "5", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["episodes"] == 5 and summary["min"] <= summary["mean"] <= summary["max"]
+
+
+def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
+    run_dir = AGENTS / "dqn-LunarLander-v3"
+    assert {p.name for p in run_dir.iterdir()} >= {"config.json", "metrics.csv", "model.pt",
+                                                    "curve.png"}
+    assert sum(p.stat().st_size for p in run_dir.iterdir()) < 1_000_000
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["algo"] == "dqn" and config["env_id"] == "LunarLander-v3"
+    assert main(["evaluate", str(run_dir), "--episodes", "10", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["mean"] >= 200, summary  # the full check: 100 episodes, see the README
+
+
+@pytest.mark.learning
+def test_dqn_solves_cartpole():
+    """Tuned defaults, seed 0: the greedy policy averages >= 475 over 100 evaluation episodes."""
+    start = time.perf_counter()
+    config = DQNConfig(**{**DEFAULTS["CartPole-v1"], "seed": 0})
+    result = train(config, progress=False)
+    act = act_fn_from_checkpoint(result.checkpoint(), "CartPole-v1")
+    evaluation = evaluate(act, "CartPole-v1", episodes=100, seed=12345)
+    assert evaluation.mean >= 475, (f"{evaluation} after {result.wall_s:.0f} s "
+                                    f"({time.perf_counter() - start:.0f} s in all)")

@@ -1,0 +1,44 @@
+"""Evaluation summaries, rolling means and curve plots."""
+
+import numpy as np
+import pytest
+
+from rlcourse.evaluation import evaluate
+from rlcourse.plotting import mean_and_std_on_grid, rolling_mean, save_learning_curve
+
+
+def test_evaluate_summarises_each_episode_once():
+    # Always pushing left fails CartPole within a handful of steps, deterministically per seed.
+    result = evaluate(lambda obs: np.zeros(len(obs), dtype=np.int64), "CartPole-v1", episodes=10,
+                      seed=3)
+    assert result.episodes == len(result.returns) == 10
+    assert result.min <= result.mean <= result.max < 20
+    assert result.std == pytest.approx(float(np.std(result.returns)))
+    again = evaluate(lambda obs: np.zeros(len(obs), dtype=np.int64), "CartPole-v1", episodes=10,
+                     seed=3)
+    assert again == result
+    assert set(result.summary()) == {"mean", "std", "min", "max", "episodes"}
+
+
+def test_evaluate_rejects_zero_episodes():
+    with pytest.raises(ValueError, match="positive integer"):
+        evaluate(lambda obs: obs, "CartPole-v1", episodes=0)
+
+
+def test_rolling_mean_hand_computed():
+    np.testing.assert_allclose(rolling_mean([1, 2, 3, 4], 2), [1.0, 1.5, 2.5, 3.5])
+    np.testing.assert_allclose(rolling_mean([5.0], 100), [5.0])
+    with pytest.raises(ValueError, match="window"):
+        rolling_mean([1.0], 0)
+
+
+def test_mean_and_std_over_seeds():
+    grid = np.array([0.0, 1.0, 2.0])
+    mean, std = mean_and_std_on_grid([([0, 2], [0, 2]), ([0, 2], [2, 4])], grid)
+    np.testing.assert_allclose(mean, [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(std, [1.0, 1.0, 1.0])
+
+
+def test_save_learning_curve_writes_a_png(tmp_path):
+    save_learning_curve([10, 20, 30], [1.0, 2.0, 3.0], tmp_path / "curve.png", title="t")
+    assert (tmp_path / "curve.png").read_bytes()[:4] == b"\x89PNG"
