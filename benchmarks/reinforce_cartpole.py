@@ -19,12 +19,10 @@ import statistics
 import time
 
 import gymnasium as gym
-import numpy as np
 import torch
 from torch import nn
 
 from rlcourse.algos.reinforce import DEFAULTS, ReinforceConfig, train
-from rlcourse.plotting import rolling_mean
 
 THRESHOLD = 475.0
 
@@ -64,7 +62,7 @@ def per_step_floor(seed: int, total_steps: int, gamma: float = 1.0) -> dict[str,
     env = gym.make("CartPole-v1")
     policy = LecturePolicy()
     optimizer = torch.optim.Adam(policy.parameters(), lr=1e-2)
-    steps, returns, episode_ends = 0, [], []
+    steps = 0
     start = time.perf_counter()
     state, _ = env.reset(seed=seed)
     while steps < total_steps:
@@ -85,12 +83,8 @@ def per_step_floor(seed: int, total_steps: int, gamma: float = 1.0) -> dict[str,
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-        returns.append(sum(rewards))
-        episode_ends.append(steps)
     wall = time.perf_counter() - start
-    solved = np.nonzero(rolling_mean(returns, 100) >= THRESHOLD)[0]
-    return {"steps_per_s": steps / wall,
-            "steps_to_475": float(episode_ends[solved[0]]) if len(solved) else float("nan")}
+    return {"steps_per_s": steps / wall}
 
 
 def main() -> None:
@@ -123,9 +117,7 @@ def main() -> None:
     print(f"| rlcourse (vector env, batched) | {median([r[1]['steps_to_475'] for r in rows]):.0f} "
           f"| {median([r[1]['seconds_to_475'] for r in rows]):.1f} "
           f"| {median([r[1]['steps_per_s'] for r in rows]):.0f} |")
-    floor_reached = [r[2]["steps_to_475"] for r in rows if not np.isnan(r[2]["steps_to_475"])]
-    print(f"| per-step (lecture's version), {args.floor_steps} steps | "
-          f"{'not reached' if not floor_reached else f'{median(floor_reached):.0f}'} | - "
+    print(f"| per-step (the lecture's version) | - (timed over {args.floor_steps} steps only) | - "
           f"| {median([r[2]['steps_per_s'] for r in rows]):.0f} |")
     ratios = [r[1]["steps_per_s"] / r[2]["steps_per_s"] for r in rows]
     print(f"\nspeed ratio, same run (median over seeds): {median(ratios):.1f}x")

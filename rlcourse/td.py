@@ -119,8 +119,10 @@ def n_step_td_episode(values: torch.Tensor, states: torch.Tensor, rewards: torch
         alpha: step size in ``[0, 1]``; a float, or a tensor of shape ``values.shape[:-2]``
             giving each leading index its own step size.
         gamma: discount factor in ``[0, 1]``.
-        return_fn: the n-step return, ``n_step_return`` by default. With leading dimensions in
-            ``values`` it must broadcast the window ``(R, h)`` against ``next_value (..., R)``.
+        return_fn: the n-step return, ``n_step_return`` by default. Any other function gets
+            the window as ``(..., R, h)`` and ``next_value`` and ``terminated`` as ``(..., R)``
+            (``n_step_return`` itself gets the window ``(R, h)`` and broadcasts, which saves
+            copying it for every leading index).
 
     Returns:
         ``values``, updated.
@@ -168,7 +170,11 @@ def n_step_td_episode(values: torch.Tensor, states: torch.Tensor, rewards: torch
         end = min(tau + n, horizon)
         window = rewards[tau:end].T  # (R, h): R_{tau+1} .. R_{tau+h}, zeros after the end
         next_value = values[..., run_index, states[end]]  # (..., R): V(S_{tau+n})
-        target = return_fn(window, next_value, gamma, terminated[tau])
+        if return_fn is n_step_return:  # broadcasts: no (..., R, h) copy of the window
+            target = n_step_return(window, next_value, gamma, terminated[tau])
+        else:  # any other function (a student's) gets every argument in the same shape
+            target = return_fn(window.expand(*next_value.shape, window.shape[-1]), next_value,
+                               gamma, terminated[tau].expand(next_value.shape))
         current = values[..., run_index, states[tau]]
         values[..., run_index, states[tau]] = current + alpha * (target - current) * active[tau]
     return values

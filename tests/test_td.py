@@ -147,3 +147,20 @@ def test_figure_7_2_full_mode_matches_the_book():
     assert all(curve[0] == pytest.approx(0.3**0.5) for curve in result["rms"].values())
     for extreme in ("1", "512"):
         assert min(result["rms"][extreme]) > best["rms"] + 0.05
+
+
+def test_another_return_function_gets_equal_shapes_and_the_same_result():
+    walks = sample_walks(5, np.random.default_rng(2))
+    arrays = [torch.as_tensor(x) for x in (walks.states, walks.rewards, walks.lengths)]
+    shapes = set()
+
+    def strict(rewards, next_value, gamma, terminated):
+        assert rewards.shape[:-1] == next_value.shape == terminated.shape
+        shapes.add(tuple(next_value.shape))
+        return n_step_return(rewards, next_value, gamma, terminated)
+
+    values = torch.zeros(3, 5, 21, dtype=torch.float64)
+    alphas = torch.tensor([0.1, 0.4, 0.9])
+    mine = n_step_td_episode(values.clone(), *arrays, 4, alphas, return_fn=strict)
+    torch.testing.assert_close(mine, n_step_td_episode(values, *arrays, 4, alphas))
+    assert shapes == {(3, 5)}
