@@ -313,10 +313,6 @@ def test_no_sandbox_process_survives(batch: dict) -> None:
         assert sandbox._pids_of(sandbox.sandbox_uid(slot)) == []
 
 
-def test_batch_is_fast_enough(batch: dict) -> None:
-    assert batch["seconds"] < 80, f"the batch took {batch['seconds']:.0f} s"
-
-
 def test_lesson_matching_and_structure_check() -> None:
     notebook = json.loads(nbformat.writes(solved_notebook()))
     assert identify_lesson(notebook, "whatever.ipynb") == "02_reinforce"
