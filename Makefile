@@ -42,7 +42,7 @@ benchmark: setup
 	$(BIN)/python benchmarks/reinforce_cartpole.py
 
 lint: setup
-	$(BIN)/ruff check rlcourse tests benchmarks
+	$(BIN)/ruff check rlcourse tests benchmarks notebooks solutions
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from rlcourse.networks import Policy, observation_to_tensor
+from rlcourse.threads import torch_threads
 
 ActFn = Callable[[np.ndarray], np.ndarray]
 
@@ -67,13 +68,14 @@ def evaluate(act_fn: ActFn, env_id: str, episodes: int = 100, seed: int = 0,
     envs = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="sync",
                         **(env_kwargs or {}))
     try:
-        obs, _ = envs.reset(seed=seed)
-        totals = np.zeros(episodes)
-        running = np.ones(episodes, dtype=bool)
-        while running.any():
-            obs, rewards, terminated, truncated, _ = envs.step(act_fn(obs))
-            totals += np.where(running, rewards, 0.0)
-            running &= ~(terminated | truncated)
+        with torch_threads(1):  # batches of small forward passes: see ReinforceConfig
+            obs, _ = envs.reset(seed=seed)
+            totals = np.zeros(episodes)
+            running = np.ones(episodes, dtype=bool)
+            while running.any():
+                obs, rewards, terminated, truncated, _ = envs.step(act_fn(obs))
+                totals += np.where(running, rewards, 0.0)
+                running &= ~(terminated | truncated)
     finally:
         envs.close()
     return EvaluationResult(float(totals.mean()), float(totals.std()), float(totals.min()),

@@ -52,6 +52,29 @@ def _check_batch_size(batch_size: int, available: int) -> None:
         raise ValueError("cannot sample from an empty replay memory: add transitions first")
 
 
+def sample_minibatch(memory: dict[str, np.ndarray], size: int, batch_size: int,
+                     rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """A uniform minibatch, with replacement, from the filled part of a ring buffer.
+
+    A ring buffer of capacity ``N`` preallocates its arrays, so until it is full only slots
+    ``0 .. size-1`` hold transitions (the rest are zeros); once full (``size = N``) every slot
+    does, wherever the write position is. One set of indices ``j ~ U{0, ..., size-1}`` is drawn
+    and used for every array, so each sampled row is one whole transition.
+
+    Args:
+        memory: arrays with the same leading axis ``N`` (``obs (N, *obs_shape)``,
+            ``actions (N,)``, ...).
+        size: how many slots are filled, ``1 <= size <= N``.
+        batch_size: ``B``.
+        rng: the generator that draws the indices.
+
+    Returns:
+        the same keys, arrays with leading axis ``B``.
+    """
+    index = rng.integers(0, size, size=batch_size)  # (B,)
+    return {name: values[index] for name, values in memory.items()}
+
+
 class ReplayBuffer:
     """A ring buffer of ``capacity`` transitions with uniform, seeded minibatch sampling.
 
@@ -117,16 +140,11 @@ class ReplayBuffer:
     def sample(self, batch_size: int) -> ReplaySample:
         """``batch_size`` transitions drawn uniformly with replacement from the stored ones."""
         _check_batch_size(batch_size, self.size)
-        index = self.rng.integers(0, self.size, size=batch_size)
-        return ReplaySample(
-            obs=torch.from_numpy(self.obs[index]),
-            actions=torch.from_numpy(self.actions[index]),
-            rewards=torch.from_numpy(self.rewards[index]),
-            next_obs=torch.from_numpy(self.next_obs[index]),
-            terminated=torch.from_numpy(self.terminated[index]),
-            truncated=torch.from_numpy(self.truncated[index]),
-            n_steps=torch.from_numpy(self.n_steps[index]),
-        )
+        memory = {"obs": self.obs, "actions": self.actions, "rewards": self.rewards,
+                  "next_obs": self.next_obs, "terminated": self.terminated,
+                  "truncated": self.truncated, "n_steps": self.n_steps}
+        batch = sample_minibatch(memory, self.size, batch_size, self.rng)
+        return ReplaySample(**{name: torch.from_numpy(values) for name, values in batch.items()})
 
     def bytes_per_transition(self) -> float:
         """Memory of the preallocated arrays divided by the capacity."""

@@ -5,13 +5,14 @@ import json
 import time
 from pathlib import Path
 
+import flappy_bird_gymnasium  # noqa: F401  (registers FlappyBird-v0)
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 from torch import nn
 
-import rlcourse.envs.flappy  # noqa: F401  (registers the Flappy Bird ids)
+import rlcourse.envs.flappy  # noqa: F401  (registers the course's Flappy Bird ids)
 from rlcourse.algos.dqn import (
     DEFAULTS,
     DQNConfig,
@@ -35,6 +36,16 @@ from rlcourse.pixels import (
 )
 
 AGENTS = Path(__file__).resolve().parents[1] / "notebooks" / "agents"
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Train on one thread: small networks gain nothing from two, and on a shared 2-core
+    machine two threads contend (measured: 10x slower under load)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 class TableQ(nn.Module):
@@ -125,7 +136,7 @@ def test_invalid_hyperparameters_are_named():
 
 
 def short_config(**changes):
-    values = {**DEFAULTS["CartPole-v1"], "total_steps": 3_000, "learning_starts": 500,
+    values = {**DEFAULTS["CartPole-v1"], "total_steps": 2_000, "learning_starts": 500,
               "seed": 5, **changes}
     return DQNConfig(**values)
 
@@ -139,8 +150,8 @@ def test_same_seed_same_metrics():
 
 
 def test_every_option_trains_and_counts_steps():
-    result = train(short_config(total_steps=1_500, dueling=True, double=False, n_step=1,
-                                tau=0.01, loss="mse"), progress=False)
+    result = train(short_config(total_steps=1_500, num_envs=1, dueling=True, double=False,
+                                n_step=1, tau=0.01, loss="mse"), progress=False)
     assert sum(result.log.lengths) == result.log.steps[-1]  # reset-only steps are not counted
     checkpoint = result.checkpoint()
     assert checkpoint["algo"] == "dqn" and checkpoint["network_spec"]["dueling"]

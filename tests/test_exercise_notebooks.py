@@ -25,7 +25,7 @@ def test_blanks_raise_and_checks_say_not_implemented(path, monkeypatch):
     monkeypatch.setenv("RLCOURSE_QUICK", "1")
     notebook = nbformat.read(path, as_version=4)
     namespace: dict = {}
-    checked = 0
+    checked = blanks = 0
     for index, cell in enumerate(notebook.cells):
         if cell.cell_type != "code" or "grading-skip" in cell.metadata.get("tags", []):
             continue
@@ -37,6 +37,7 @@ def test_blanks_raise_and_checks_say_not_implemented(path, monkeypatch):
             assert "raise NotImplementedError()" in cell.source
             assert "### BEGIN SOLUTION" not in cell.source
             exec(code, namespace)
+            blanks += 1
             function = namespace[meta["grade_id"]]
             with pytest.raises(NotImplementedError):
                 function(*([None] * function.__code__.co_argcount))
@@ -51,4 +52,4 @@ def test_blanks_raise_and_checks_say_not_implemented(path, monkeypatch):
             quiet = contextlib.redirect_stdout(io.StringIO())
             with contextlib.suppress(NotImplementedError), quiet:
                 exec(code, namespace)
-    assert checked >= 2
+    assert blanks >= 1 and checked == blanks  # every exercise has its check cell

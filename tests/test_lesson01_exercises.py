@@ -40,7 +40,7 @@ def test_blank_function_is_not_implemented(name, capsys):
     def blank(*args):
         raise NotImplementedError()
 
-    assert check(name, blank) is False
+    assert not check(name, blank)
     assert "not implemented yet" in capsys.readouterr().out
 
 
@@ -125,5 +125,5 @@ def test_reparameterized_sample_crash_is_reported(capsys):
     def crashing(mu, log_std, eps):
         return mu + torch.exp(log_std) @ eps
 
-    assert check("reparameterized_sample", crashing) is False
+    assert not check("reparameterized_sample", crashing)
     assert "raised RuntimeError" in capsys.readouterr().out

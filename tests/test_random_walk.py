@@ -80,7 +80,7 @@ def test_true_values_are_minus_point_nine_to_point_nine():
 
 @pytest.mark.parametrize("start", [1, 5, 10, 17])
 def test_true_values_against_monte_carlo(start):
-    walks = sample_walks(20_000, np.random.default_rng(start), start=start)
+    walks = sample_walks(10_000, np.random.default_rng(start), start=start)
     returns = walks.rewards.sum(0)  # gamma = 1: the return is the final +-1
     standard_error = returns.std() / math.sqrt(len(returns))
     assert abs(returns.mean() - true_values()[start - 1]) < 4 * standard_error

@@ -58,11 +58,17 @@ from rlcourse.progress import progress_bar
 from rlcourse.replay import FrameStackReplay, NStepAccumulator, ReplayBuffer, ReplaySample
 from rlcourse.runs import EpisodeLog
 from rlcourse.seeding import seed_everything
+from rlcourse.threads import torch_threads
 
 
 @dataclass
 class DQNConfig:
-    """Hyperparameters of DQN. Names follow Stable-Baselines3 (and the paper where it has one)."""
+    """Hyperparameters of DQN.
+
+    Names follow Stable-Baselines3, with the paper's name in the field's note. The defaults are
+    seed 001's DQN (learning rate 1e-4, minibatch 32, gamma 0.99, a replay memory of 50,000) and
+    Mnih et al. 2015's update frequency of 4; ``DEFAULTS`` holds what is tuned per environment.
+    """
 
     env_id: str = "CartPole-v1"
     seed: int = 0
@@ -103,6 +109,9 @@ class DQNConfig:
     n_step: int = 1
     anneal_lr: bool = False
     """Decay the learning rate linearly to 0 over ``total_steps`` (settles the final Q)."""
+    torch_threads: int = 1
+    """Threads torch may use while training (see ``ReinforceConfig.torch_threads``; a
+    convolutional network on pixels may gain from 2)."""
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first setting that is out of range."""
@@ -131,6 +140,7 @@ class DQNConfig:
              "hidden_sizes must list at least one positive width"),
             (self.n_step >= 1, "n_step must be at least 1"),
             (self.seed >= 0, "seed must be non-negative"),
+            (self.torch_threads >= 1, "torch_threads must be at least 1"),
         ]
         for ok, message in checks:
             if not ok:
@@ -142,15 +152,15 @@ class DQNConfig:
 DEFAULTS: dict[str, dict] = {
     "CartPole-v1": {"total_steps": 50_000, "num_envs": 4, "learning_rate": 1e-3,
                     "batch_size": 64, "buffer_size": 50_000, "learning_starts": 1_000,
-                    "train_freq": 4, "gradient_steps": 1, "target_update_interval": 500,
+                    "train_freq": 2, "gradient_steps": 1, "target_update_interval": 500,
                     "exploration_fraction": 0.2, "exploration_final_eps": 0.02,
-                    "hidden_sizes": [128, 128], "double": True, "n_step": 3,
+                    "hidden_sizes": [256, 256], "double": True, "n_step": 3,
                     "anneal_lr": True},
-    "LunarLander-v3": {"total_steps": 300_000, "num_envs": 4, "learning_rate": 6e-4,
-                       "batch_size": 128, "buffer_size": 100_000, "learning_starts": 5_000,
+    "LunarLander-v3": {"total_steps": 500_000, "num_envs": 4, "learning_rate": 5e-4,
+                       "batch_size": 128, "buffer_size": 200_000, "learning_starts": 10_000,
                        "train_freq": 4, "gradient_steps": 1, "target_update_interval": 1_000,
-                       "exploration_fraction": 0.15, "exploration_final_eps": 0.02,
-                       "hidden_sizes": [128, 128], "double": True, "n_step": 3,
+                       "exploration_fraction": 0.1, "exploration_final_eps": 0.02,
+                       "hidden_sizes": [256, 256], "double": True, "n_step": 3,
                        "anneal_lr": True},
     "rlcourse/FlappyBirdVector-v0": {"total_steps": 300_000, "num_envs": 4,
                                      "learning_rate": 5e-4, "batch_size": 128,
@@ -160,16 +170,15 @@ DEFAULTS: dict[str, dict] = {
                                      "exploration_initial_eps": 0.5,
                                      "exploration_final_eps": 0.0, "hidden_sizes": [128, 128],
                                      "double": True, "n_step": 3, "anneal_lr": True},
+    # Not tuned yet (the long pixel run is still to do); 50k frames of replay take 350 MB.
     "rlcourse/FlappyBirdPixels-v0": {"total_steps": 1_000_000, "num_envs": 1,
                                      "learning_rate": 1e-4, "batch_size": 32,
-                                     "buffer_size": 100_000, "learning_starts": 10_000,
+                                     "buffer_size": 50_000, "learning_starts": 10_000,
                                      "train_freq": 4, "target_update_interval": 5_000,
                                      "exploration_fraction": 0.1,
                                      "exploration_initial_eps": 0.5,
                                      "exploration_final_eps": 0.0, "double": True},
 }
-# The flappy-bird-gymnasium id itself, as the issue names it, trains on the vector features.
-DEFAULTS["FlappyBird-v0"] = DEFAULTS["rlcourse/FlappyBirdVector-v0"]
 
 
 # --- the Q-network -----------------------------------------------------------------------
@@ -272,9 +281,78 @@ def linear_epsilon(step: int, total_steps: int, initial: float, final: float,
     return initial + (final - initial) * progress
 
 
+TargetFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor,
+                     torch.Tensor, float], torch.Tensor]
+"""``targets (B,) = target_fn(rewards, next_q_target, next_q_online, terminated, n_steps,
+gamma)``: the signature of ``bootstrapped_target`` and of ``train``'s ``target_fn``."""
+
+
+def dqn_target(rewards: torch.Tensor, next_q_values: torch.Tensor, terminated: torch.Tensor,
+               gamma: float | torch.Tensor) -> torch.Tensor:
+    """The DQN target ``y_j = r_j + gamma (1 - terminated_j) max_a Q_theta'(s_{j+1}, a)``.
+
+    Only termination stops the bootstrap; a truncated transition (a time limit) is passed in
+    with ``terminated`` False and bootstraps like any other.
+
+    Args:
+        rewards: ``(B,)`` float.
+        next_q_values: ``(B, A)``: the target network's ``Q_theta'(s_{j+1}, .)``.
+        terminated: ``(B,)`` bool (or 0/1 float): ``s_{j+1}`` is terminal.
+        gamma: the discount, a float or a ``(B,)`` tensor (``gamma^n`` for n-step transitions).
+
+    Returns:
+        ``(B,)``, the dtype of ``rewards``.
+    """
+    not_terminal = 1.0 - terminated.to(rewards.dtype)
+    return rewards + gamma * not_terminal * next_q_values.max(dim=1).values
+
+
+def double_dqn_target(rewards: torch.Tensor, next_q_online: torch.Tensor,
+                      next_q_target: torch.Tensor, terminated: torch.Tensor,
+                      gamma: float | torch.Tensor) -> torch.Tensor:
+    """The Double DQN target: the online network chooses, the target network rates,
+
+        a*_j = argmax_a Q_theta(s_{j+1}, a),
+        y_j = r_j + gamma (1 - terminated_j) Q_theta'(s_{j+1}, a*_j).
+
+    Args:
+        rewards, terminated, gamma: as in ``dqn_target``.
+        next_q_online: ``(B, A)``: the online network's ``Q_theta(s_{j+1}, .)``.
+        next_q_target: ``(B, A)``: the target network's ``Q_theta'(s_{j+1}, .)``.
+
+    Returns:
+        ``(B,)``, the dtype of ``rewards``.
+    """
+    best = next_q_online.argmax(dim=1, keepdim=True)  # (B, 1)
+    not_terminal = 1.0 - terminated.to(rewards.dtype)
+    return rewards + gamma * not_terminal * next_q_target.gather(1, best).squeeze(1)
+
+
+def bootstrapped_target(rewards: torch.Tensor, next_q_target: torch.Tensor,
+                        next_q_online: torch.Tensor | None, terminated: torch.Tensor,
+                        n_steps: torch.Tensor, gamma: float) -> torch.Tensor:
+    """The package's ``target_fn``: ``y = r + gamma^n (1 - terminated) Q_theta'(s', a*)``.
+
+    ``a*`` is chosen by ``next_q_target`` itself (DQN) or, when ``next_q_online`` is given, by
+    the online network (Double DQN). An n-step transition's discount is ``gamma^n``.
+
+    Args:
+        rewards, n_steps: ``(B,)`` float; terminated: ``(B,)`` bool.
+        next_q_target, next_q_online: ``(B, A)`` (``next_q_online`` None for plain DQN).
+
+    Returns:
+        ``(B,)`` float32.
+    """
+    discount = gamma**n_steps  # (B,)
+    if next_q_online is None:
+        return dqn_target(rewards, next_q_target, terminated, discount)
+    return double_dqn_target(rewards, next_q_online, next_q_target, terminated, discount)
+
+
 def td_target(rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.Tensor,
               n_steps: torch.Tensor, gamma: float, target_net: nn.Module,
-              online_net: nn.Module | None = None) -> torch.Tensor:
+              online_net: nn.Module | None = None,
+              target_fn: TargetFn | None = None) -> torch.Tensor:
     """The TD target ``y`` for a minibatch, with no gradient.
 
     ``y = r + gamma^n (1 - terminated) Q_theta'(s', a*)`` with
@@ -285,18 +363,22 @@ def td_target(rewards: torch.Tensor, next_obs: torch.Tensor, terminated: torch.T
     Args:
         rewards, terminated, n_steps: ``(B,)`` float32.
         next_obs: ``(B, *obs_shape)``.
+        target_fn: computes ``y`` from the next states' Q-values in place of
+            ``bootstrapped_target`` (an exercise's function, say); see ``TargetFn``.
 
     Returns:
         ``(B,)`` float32.
     """
     with torch.no_grad():
-        next_q = target_net(next_obs)  # (B, A)
-        if online_net is None:
-            next_value = next_q.max(dim=1).values
-        else:
-            best = online_net(next_obs).argmax(dim=1, keepdim=True)  # (B, 1)
-            next_value = next_q.gather(1, best).squeeze(1)
-        return rewards + gamma**n_steps * (1.0 - terminated) * next_value
+        next_q_target = target_net(next_obs)  # (B, A)
+        next_q_online = None if online_net is None else online_net(next_obs)  # (B, A)
+        targets = (target_fn or bootstrapped_target)(rewards, next_q_target, next_q_online,
+                                                    terminated.bool(), n_steps, gamma)
+    if not isinstance(targets, torch.Tensor) or targets.shape != rewards.shape:
+        shape = tuple(targets.shape) if isinstance(targets, torch.Tensor) else type(targets)
+        raise ValueError(f"target_fn must return a tensor of shape {tuple(rewards.shape)} "
+                         f"(one target per transition), got {shape}")
+    return targets.to(rewards.dtype)
 
 
 def q_loss(q_net: nn.Module, batch: ReplaySample, targets: torch.Tensor,
@@ -316,17 +398,34 @@ def soft_update(target_net: nn.Module, online_net: nn.Module, tau: float) -> Non
             target_param.lerp_(param, tau)
 
 
+def epsilon_greedy_actions(q_values: torch.Tensor, epsilon: float, uniform: torch.Tensor,
+                           random_actions: torch.Tensor) -> torch.Tensor:
+    """Epsilon-greedy given the random draws: ``a_i = random_actions_i`` if
+    ``uniform_i < epsilon``, else ``argmax_a q_values[i, a]`` (the first of tied maxima).
+
+    Args:
+        q_values: ``(N, A)``; uniform: ``(N,)`` draws from U[0, 1);
+        random_actions: ``(N,)`` int64 draws from U{0, ..., A-1}.
+
+    Returns:
+        ``(N,)`` int64.
+    """
+    greedy = q_values.argmax(dim=1)  # torch returns the first index of tied maxima
+    return torch.where(uniform < epsilon, random_actions, greedy)
+
+
 def epsilon_greedy(q_net: nn.Module, obs: np.ndarray, epsilon: float, num_actions: int,
                    rng: np.random.Generator) -> np.ndarray:
     """Actions ``(N,)`` for observations ``(N, *obs_shape)``: uniform with probability
-    ``epsilon``, else ``argmax_a Q(s, a)``."""
-    explore = rng.random(len(obs)) < epsilon
+    ``epsilon``, else ``argmax_a Q(s, a)`` (``epsilon_greedy_actions`` on ``rng``'s draws)."""
+    uniform = rng.random(len(obs))
     actions = rng.integers(0, num_actions, size=len(obs))
-    if not explore.all():  # during warm-up every action is random: skip the forward pass
-        with torch.no_grad():
-            greedy = q_net(torch.as_tensor(obs)).argmax(dim=1).numpy()
-        actions = np.where(explore, actions, greedy)
-    return actions
+    if (uniform < epsilon).all():  # during warm-up every action is random: skip the forward pass
+        return actions
+    with torch.no_grad():
+        q_values = q_net(torch.as_tensor(obs))
+    return epsilon_greedy_actions(q_values, epsilon, torch.from_numpy(uniform),
+                                  torch.from_numpy(actions)).numpy()
 
 
 # --- training ------------------------------------------------------------------------------
@@ -349,15 +448,28 @@ class TrainResult:
 
 
 def train(config: DQNConfig, progress: bool | None = None,
-          callback: Callable[[int, EpisodeLog], bool] | None = None) -> TrainResult:
+          callback: Callable[[int, EpisodeLog], bool] | None = None,
+          target_fn: TargetFn | None = None) -> TrainResult:
     """Train a Q-network with DQN (and its Double / Dueling / n-step options).
 
     Args:
         config: hyperparameters (validated first).
         progress: show a progress bar (None: only in notebooks and terminals).
         callback: called whenever episodes finish with ``(steps, log)``; return True to stop.
+        target_fn: ``targets (B,) = target_fn(rewards, next_q_target, next_q_online,
+            terminated, n_steps, gamma)`` replaces ``bootstrapped_target`` (the exercises plug
+            a student's target in here). Tensors are ``(B,)`` except the next states'
+            Q-values ``(B, A)``; ``terminated`` is bool; ``next_q_online`` is None unless
+            ``config.double``. Called without gradients.
     """
     config.validate()
+    with torch_threads(config.torch_threads):
+        return _train(config, progress, callback, target_fn)
+
+
+def _train(config: DQNConfig, progress: bool | None,
+           callback: Callable[[int, EpisodeLog], bool] | None,
+           target_fn: TargetFn | None) -> TrainResult:
     seed_everything(config.seed)
     rng = np.random.default_rng(config.seed)
     envs = make_vector_env(config.env_id, config.num_envs)
@@ -450,7 +562,7 @@ def train(config: DQNConfig, progress: bool | None = None,
                         batch = replay.sample(config.batch_size)
                         targets = td_target(batch.rewards, batch.next_obs, batch.terminated,
                                             batch.n_steps, config.gamma, target_net,
-                                            q_net if config.double else None)
+                                            q_net if config.double else None, target_fn)
                         loss = q_loss(q_net, batch, targets, config.loss)
                         optimizer.zero_grad(set_to_none=True)
                         loss.backward()

@@ -43,6 +43,7 @@ from rlcourse.progress import progress_bar
 from rlcourse.returns import batched_discounted_returns
 from rlcourse.runs import EpisodeLog
 from rlcourse.seeding import seed_everything
+from rlcourse.threads import torch_threads
 
 LossFn = Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor]
 
@@ -79,6 +80,10 @@ class ReinforceConfig:
     """Clip the policy gradient's norm to this value (0 = no clipping)."""
     anneal_alpha: bool = False
     """Decay both step sizes linearly to 0 over ``total_steps`` (settles the final policy)."""
+    torch_threads: int = 1
+    """Threads torch may use while training. Small networks are fastest on one, and with two on
+    a busy 2-core machine each tiny operation can wait on a descheduled thread (measured: up
+    to 20 times slower)."""
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first setting that is out of range."""
@@ -92,6 +97,7 @@ class ReinforceConfig:
             (self.activation in ("tanh", "relu"), "activation must be 'tanh' or 'relu'"),
             (self.seed >= 0, "seed must be non-negative"),
             (self.max_grad_norm >= 0, "max_grad_norm must be non-negative"),
+            (self.torch_threads >= 1, "torch_threads must be at least 1"),
         ]
         for ok, message in checks:
             if not ok:
@@ -217,6 +223,12 @@ def train(config: ReinforceConfig, loss_fn: LossFn = reinforce_loss,
         callback: called after every batch with ``(steps, log)``; return True to stop early.
     """
     config.validate()
+    with torch_threads(config.torch_threads):
+        return _train(config, loss_fn, progress, callback)
+
+
+def _train(config: ReinforceConfig, loss_fn: LossFn, progress: bool | None,
+           callback: Callable[[int, EpisodeLog], bool] | None) -> TrainResult:
     seed_everything(config.seed)
     rng = np.random.default_rng(config.seed)
     envs = make_vector_env(config.env_id, config.episodes_per_batch)

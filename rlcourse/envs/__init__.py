@@ -2,10 +2,12 @@
 
 from gymnasium.envs.registration import register, registry
 
+from rlcourse.envs import flappy as _flappy  # noqa: F401  (registers the Flappy Bird ids)
 from rlcourse.envs.continuous_cartpole import ContinuousCartPoleEnv
+from rlcourse.envs.random_walk import RandomWalkEnv
 from rlcourse.envs.short_corridor import ShortCorridorEnv
 
-__all__ = ["ContinuousCartPoleEnv", "ShortCorridorEnv"]
+__all__ = ["ContinuousCartPoleEnv", "RandomWalkEnv", "ShortCorridorEnv"]
 
 if "rlcourse/ShortCorridor-v0" not in registry:
     register(
@@ -22,12 +24,7 @@ if "rlcourse/ContinuousCartPole-v0" not in registry:
         reward_threshold=475.0,
     )
 
-# --- lesson 04: the 19-state random walk (Sutton & Barto Example 7.1) ---
-from rlcourse.envs.random_walk import RandomWalkEnv  # noqa: E402
-
-__all__ += ["RandomWalkEnv"]
-
-if "rlcourse/RandomWalk19-v0" not in registry:
+if "rlcourse/RandomWalk19-v0" not in registry:  # Sutton & Barto Example 7.1
     register(
         id="rlcourse/RandomWalk19-v0",
         entry_point="rlcourse.envs.random_walk:RandomWalkEnv",

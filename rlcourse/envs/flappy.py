@@ -2,7 +2,8 @@
 
 * ``rlcourse/FlappyBirdVector-v0``: the 12 hand-made features (``use_lidar=False``): positions
   of the next pipes, the bird's height, velocity and rotation. Reward +0.1 per frame alive,
-  +1 per pipe passed, -1 on death; ``info["score"]`` counts the pipes.
+  +1 per pipe passed, -0.5 for a frame above the screen, -1 on death; ``info["score"]`` counts
+  the pipes passed.
 * ``rlcourse/FlappyBirdPixels-v0``: seed 001's pixel input, ``(4, 84, 84)`` uint8 (see
   ``rlcourse.pixels``).
 

@@ -80,8 +80,23 @@ def format_report(exercise: Exercise, results: list[CaseResult]) -> str:
     return "\n".join(lines)
 
 
-def check(name: str, fn: Callable[..., Any]) -> bool:
-    """Check a student's ``fn`` against exercise ``name``; print the verdict, return True if passed.
+@dataclass(frozen=True)
+class Verdict:
+    """What ``check`` returns: true when every case passed. It shows nothing in a notebook (the
+    report is already printed), so a check cell ends with the message, not a stray ``True``."""
+
+    passed: bool
+    report: str
+
+    def __bool__(self) -> bool:
+        return self.passed
+
+    def _ipython_display_(self) -> None:
+        pass
+
+
+def check(name: str, fn: Callable[..., Any]) -> Verdict:
+    """Check a student's ``fn`` against exercise ``name``; print the verdict and return it.
 
     Never raises for a problem in ``fn``: not implemented, a wrong shape and an exception each
     get their own message.
@@ -90,8 +105,10 @@ def check(name: str, fn: Callable[..., Any]) -> bool:
 
     exercise = get_exercise(name)
     if not callable(fn):
-        print(f"✗ {name}: expected a function, got {type(fn).__name__}")
-        return False
+        report = f"✗ {name}: expected a function, got {type(fn).__name__}"
+        print(report)
+        return Verdict(False, report)
     results = run_check(exercise, fn)
-    print(format_report(exercise, results))
-    return all(r.status == PASSED for r in results)
+    report = format_report(exercise, results)
+    print(report)
+    return Verdict(all(r.status == PASSED for r in results), report)

@@ -23,6 +23,7 @@ import torch
 from rlcourse.algos.reinforce import LossFn, reinforce_loss
 from rlcourse.envs.short_corridor import GOAL, P_STAR, RIGHT, V_STAR, corridor_next_state
 from rlcourse.returns import batched_discounted_returns
+from rlcourse.threads import torch_threads
 
 INITIAL_P_RIGHT = 0.05
 
@@ -53,6 +54,12 @@ def corridor_reinforce(runs: int, episodes: int, alpha: float, alpha_w: float | 
     ``w <- w + alpha_w (G_t - w)`` step by step (Sutton & Barto's REINFORCE with baseline,
     gamma = 1). Episodes longer than ``max_steps`` are cut off there.
     """
+    with torch_threads(1):  # (runs, 2) tensors: more threads only slow them down
+        return _corridor_reinforce(runs, episodes, alpha, alpha_w, seed, max_steps, loss_fn)
+
+
+def _corridor_reinforce(runs: int, episodes: int, alpha: float, alpha_w: float | None,
+                        seed: int, max_steps: int, loss_fn: LossFn) -> CorridorCurves:
     if runs < 1 or episodes < 1:
         raise ValueError(f"runs and episodes must be positive, got {runs} and {episodes}")
     if alpha <= 0 or (alpha_w is not None and alpha_w <= 0):

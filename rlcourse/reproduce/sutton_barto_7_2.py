@@ -23,6 +23,7 @@ import torch
 
 from rlcourse.envs.random_walk import NUM_STATES, sample_walks, true_values
 from rlcourse.td import ReturnFn, n_step_return, n_step_td_episode
+from rlcourse.threads import torch_threads
 
 FIGURE_7_2_NS = [2**k for k in range(10)]  # 1, 2, 4, .., 512
 FULL_ALPHAS = np.round(np.linspace(0.0, 1.0, 21), 3).tolist()  # steps of 0.05
@@ -43,14 +44,8 @@ def random_walk_rms_errors(ns: list[int], alphas: list[float], runs: int = 100,
         raise ValueError(f"ns and alphas must be non-empty lists, got {ns} and {alphas}")
     if runs < 1 or episodes < 1:
         raise ValueError(f"runs and episodes must be positive, got {runs} and {episodes}")
-    threads = torch.get_num_threads()
-    # The tensors are tiny (21 x 100 x 21): extra threads only add synchronisation, which on a
-    # busy 2-core machine made this four times slower.
-    torch.set_num_threads(1)
-    try:
+    with torch_threads(1):  # tiny tensors (21 x 100 x 21): more threads only slow them down
         return _rms_errors(ns, alphas, runs, episodes, seed, return_fn)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _rms_errors(ns: list[int], alphas: list[float], runs: int, episodes: int, seed: int,
