@@ -6,6 +6,7 @@ A checkpoint is a dict of tensors and plain data (str, int, float, bool, lists, 
 
 from __future__ import annotations
 
+import io
 import os
 import tempfile
 from pathlib import Path
@@ -44,23 +45,16 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> None:
-    """Save ``payload`` (tensors and plain data) atomically with ``torch.save``."""
+    """Save ``payload`` (tensors and plain data) atomically with ``torch.save``.
+
+    The payload is serialised in memory first, so a failure while pickling leaves the old file
+    untouched.
+    """
     if not isinstance(payload, dict):
         raise TypeError(f"a checkpoint payload must be a dict, got {type(payload).__name__}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        _readable_like_a_normal_file(fd)
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:

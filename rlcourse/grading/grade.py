@@ -35,7 +35,7 @@ from rlcourse.checkpoints import atomic_write_bytes
 from rlcourse.exercises import all_exercises
 from rlcourse.exercises.spec import Case, Exercise, describe_inputs
 from rlcourse.grading import sandbox
-from rlcourse.grading.sandbox import SandboxLimits, SandboxOutcome
+from rlcourse.grading.sandbox import SandboxLimits, SandboxOutcome, parse_cell
 from rlcourse.progress import progress_bar
 
 PASSED, PARTIAL, FAILED = "passed", "partial", "failed"
@@ -303,11 +303,8 @@ def _defined_functions(notebook: dict[str, Any]) -> set[str]:
             continue
         source = cell.get("source", "")
         source = "".join(source) if isinstance(source, list) else source
-        text = "\n".join("" if line.lstrip().startswith(("%", "!")) else line
-                         for line in source.splitlines())
-        try:
-            tree = ast.parse(text)
-        except (SyntaxError, ValueError, RecursionError, MemoryError):
+        tree = parse_cell(source)
+        if tree is None:
             continue
         names.update(node.name for node in tree.body if isinstance(node, ast.FunctionDef))
     return names

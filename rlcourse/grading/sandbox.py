@@ -25,6 +25,7 @@ The protocol on the result pipe, one JSON object per line::
 
 from __future__ import annotations
 
+import ast
 import contextlib
 import ctypes
 import json
@@ -670,6 +671,17 @@ def _cells_to_run(notebook_path: str) -> list[str]:
     return sources
 
 
+def parse_cell(source: str) -> ast.Module | None:
+    """The syntax tree of a code cell, IPython magics (``%``, ``!`` lines) left out; None when
+    the cell is not valid Python (a student's syntax error must not stop the grader)."""
+    text = "\n".join("" if line.lstrip().startswith(("%", "!")) else line
+                     for line in source.splitlines())
+    try:
+        return ast.parse(text)
+    except (SyntaxError, ValueError, RecursionError, MemoryError):
+        return None
+
+
 def _preload_stdlib(sources: list[str]) -> None:
     """Import, while privileged, the standard-library modules the notebook names.
 
@@ -677,19 +689,14 @@ def _preload_stdlib(sources: list[str]) -> None:
     environment), but the standard library may not. Only standard-library modules are
     imported, so no third-party import side effect runs with privileges.
     """
-    import ast
     import importlib
 
     names: set[str] = {"timeit", "statistics", "fractions", "decimal", "pprint", "heapq",
                        "bisect", "csv", "copy", "dataclasses", "textwrap", "string",
                        "collections.abc", "concurrent.futures", "multiprocessing"}
     for source in sources:
-        # Magics are not Python: drop those lines so the rest still parses.
-        text = "\n".join("" if line.lstrip().startswith(("%", "!")) else line
-                         for line in source.splitlines())
-        try:
-            tree = ast.parse(text)
-        except (SyntaxError, ValueError, RecursionError, MemoryError):
+        tree = parse_cell(source)
+        if tree is None:
             continue
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):
