@@ -24,8 +24,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -c "import pygame, torch; assert pygame.IS_CE; print('torch', torch.__version__, '| pygame-ce', pygame.version.ver)"
 	touch $(STAMP)
 
+# Jupyter refuses to run as root unless told to (containers and CI machines run as root).
 course: setup
-	$(BIN)/jupyter lab notebooks/
+	$(BIN)/jupyter lab notebooks/ $$([ "$$(id -u)" = 0 ] && echo --allow-root)
 
 test: setup
 	RLCOURSE_QUICK=1 MPLBACKEND=Agg $(BIN)/python -m pytest --nbval-lax -q
