@@ -25,11 +25,13 @@ class EvaluationResult:
     max: float
     episodes: int
     returns: tuple[float, ...]
+    info: tuple[float, ...] = ()
+    """With ``info_key``: that entry of each episode's last ``info`` (Flappy Bird's pipe count)."""
 
     def summary(self) -> dict[str, float | int]:
         """``{mean, std, min, max, episodes}`` as plain numbers (the CLI's ``--json``)."""
         data = asdict(self)
-        del data["returns"]
+        del data["returns"], data["info"]
         return data
 
     def __str__(self) -> str:
@@ -56,12 +58,14 @@ def policy_act_fn(policy: Policy, observation_space: gym.Space, action_space: gy
 
 
 def evaluate(act_fn: ActFn, env_id: str, episodes: int = 100, seed: int = 0,
-             env_kwargs: dict | None = None) -> EvaluationResult:
+             env_kwargs: dict | None = None, info_key: str | None = None) -> EvaluationResult:
     """Run ``episodes`` test episodes and summarise their returns.
 
     The episodes run side by side in a synchronous vector environment: copy ``i`` is reset once
     with seed ``seed + i`` and only its first episode counts, so the result depends on ``seed``
-    alone. ``act_fn`` maps a batch of observations to a batch of actions.
+    alone. ``act_fn`` maps a batch of observations to a batch of actions. With ``info_key``,
+    the result's ``info`` also holds that entry of each episode's final ``info`` dict (a game's
+    own score, when it differs from the return).
     """
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
@@ -71,12 +75,17 @@ def evaluate(act_fn: ActFn, env_id: str, episodes: int = 100, seed: int = 0,
         with torch_threads(1):  # batches of small forward passes: see ReinforceConfig
             obs, _ = envs.reset(seed=seed)
             totals = np.zeros(episodes)
+            final_info = np.full(episodes, np.nan)
             running = np.ones(episodes, dtype=bool)
             while running.any():
-                obs, rewards, terminated, truncated, _ = envs.step(act_fn(obs))
+                obs, rewards, terminated, truncated, infos = envs.step(act_fn(obs))
                 totals += np.where(running, rewards, 0.0)
+                if info_key is not None and info_key in infos:
+                    present = running & infos.get(f"_{info_key}", True)
+                    final_info = np.where(present, infos[info_key], final_info)
                 running &= ~(terminated | truncated)
     finally:
         envs.close()
     return EvaluationResult(float(totals.mean()), float(totals.std()), float(totals.min()),
-                            float(totals.max()), episodes, tuple(float(x) for x in totals))
+                            float(totals.max()), episodes, tuple(float(x) for x in totals),
+                            tuple(float(x) for x in final_info) if info_key else ())

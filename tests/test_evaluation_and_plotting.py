@@ -20,6 +20,17 @@ def test_evaluate_summarises_each_episode_once():
     assert set(result.summary()) == {"mean", "std", "min", "max", "episodes"}
 
 
+def test_evaluate_reports_an_info_entry_per_episode():
+    import rlcourse  # noqa: F401  (registers the Flappy Bird ids)
+
+    # Never flapping, the bird falls to the ground before the first pipe: score 0.
+    result = evaluate(lambda obs: np.zeros(len(obs), dtype=np.int64),
+                      "rlcourse/FlappyBirdVector-v0", episodes=3, seed=0, info_key="score")
+    assert result.info == (0.0, 0.0, 0.0)
+    assert evaluate(lambda obs: np.zeros(len(obs), dtype=np.int64), "CartPole-v1",
+                    episodes=2).info == ()
+
+
 def test_evaluate_rejects_zero_episodes():
     with pytest.raises(ValueError, match="positive integer"):
         evaluate(lambda obs: obs, "CartPole-v1", episodes=0)

@@ -150,9 +150,11 @@ class DQNConfig:
 # Tuned defaults per environment (measured on a 2-core CPU; see benchmarks/dqn_vs_sb3.py and
 # the commands that made notebooks/agents/); anything not listed keeps the dataclass default.
 DEFAULTS: dict[str, dict] = {
+    # Greedy mean over 100 episodes >= 475 for seeds 0, 1, 2 and 4 of 0-4 (seed 3: 374); the
+    # hard target copies (target_update_interval 500) solved only 2 of seeds 0-2.
     "CartPole-v1": {"total_steps": 50_000, "num_envs": 4, "learning_rate": 1e-3,
                     "batch_size": 64, "buffer_size": 50_000, "learning_starts": 1_000,
-                    "train_freq": 2, "gradient_steps": 1, "target_update_interval": 500,
+                    "train_freq": 2, "gradient_steps": 1, "tau": 0.01,
                     "exploration_fraction": 0.2, "exploration_final_eps": 0.02,
                     "hidden_sizes": [256, 256], "double": True, "n_step": 3,
                     "anneal_lr": True},
@@ -162,12 +164,14 @@ DEFAULTS: dict[str, dict] = {
                        "exploration_fraction": 0.1, "exploration_final_eps": 0.02,
                        "hidden_sizes": [256, 256], "double": True, "n_step": 3,
                        "anneal_lr": True},
+    # Seed 0: 81 pipes on average over 100 greedy episodes (max 264); 500k steps did worse
+    # (57), the training return peaking near 225k steps and then falling.
     "rlcourse/FlappyBirdVector-v0": {"total_steps": 300_000, "num_envs": 4,
-                                     "learning_rate": 5e-4, "batch_size": 128,
+                                     "learning_rate": 1e-3, "batch_size": 128,
                                      "buffer_size": 100_000, "learning_starts": 5_000,
                                      "train_freq": 4, "target_update_interval": 1_000,
-                                     "exploration_fraction": 0.1,
-                                     "exploration_initial_eps": 0.5,
+                                     "exploration_fraction": 0.05,
+                                     "exploration_initial_eps": 0.1,
                                      "exploration_final_eps": 0.0, "hidden_sizes": [128, 128],
                                      "double": True, "n_step": 3, "anneal_lr": True},
     # Not tuned yet (the long pixel run is still to do); 50k frames of replay take 350 MB.
