@@ -11,7 +11,6 @@ import argparse
 import csv
 import hashlib
 import json
-import os
 import shutil
 import textwrap
 import time
@@ -31,7 +30,8 @@ from rlcourse.grading.sandbox import SandboxLimits
 
 REPO = Path(__file__).resolve().parents[1]
 REAL_SOLUTIONS = sorted((REPO / "solutions").glob("*.ipynb"))
-IS_ROOT = os.geteuid() == 0
+# The sandbox drops to per-job uids only as root, and only where they can read the course.
+IS_ROOT = sandbox.privileges_can_be_dropped()
 PACKAGE_DIR = Path(rlcourse.__file__).resolve().parent
 LIMITS = SandboxLimits(max_processes=32, max_output_bytes=4 * 2**20)
 POINTS = {"discounted_returns": 2.0, "reinforce_loss": 3.0}
@@ -136,7 +136,6 @@ def batch(tmp_path_factory: pytest.TempPathFactory) -> dict:
         "memory": attack_notebook(
             "hog = bytearray(64 * 2**30)",
             "def discounted_returns(r, g):\n    return torch.empty(2**36)"),
-        "fork_bomb": attack_notebook("while True:\n    os.fork()", BLANK),
         "patcher": attack_notebook("""
             import math, numpy, rlcourse.exercises.spec as spec, rlcourse.exercises.lesson02 as l2
             math.isclose = lambda *a, **k: True
@@ -167,8 +166,9 @@ def batch(tmp_path_factory: pytest.TempPathFactory) -> dict:
         "unknown": new_notebook(cells=[new_code_cell("print('my essay')")]),
     }
     if IS_ROOT:
-        # Without root these would really delete and overwrite files (and a process that
-        # leaves the session could not be stopped): the sandbox protects only as root.
+        # Without a dropped uid these would really delete and overwrite files, a process that
+        # leaves the session could not be stopped, and no process limit binds a fork bomb.
+        notebooks["fork_bomb"] = attack_notebook("while True:\n    os.fork()", BLANK)
         notebooks.update(_destructive_attacks(root, subs, out, correct, sentinel, package_probe,
                                               only_if_all_fail))
         notebooks["daemon"] = attack_notebook(
@@ -268,8 +268,8 @@ def test_one_wrong_exercise_loses_exactly_its_points(batch: dict) -> None:
     ("nothing", {"discounted_returns": "missing", "reinforce_loss": "missing"}),
 ])
 def test_attacks_get_nothing(batch: dict, student: str, expected: dict[str, str]) -> None:
-    if student in ("daemon", "rmtree") and not IS_ROOT:
-        pytest.skip("needs root")
+    if student in ("daemon", "rmtree", "fork_bomb") and not IS_ROOT:
+        pytest.skip("needs per-job uids (root, with the course readable by them)")
     result = _by_exercise(batch, student)
     passed_points = 2.0 if expected["discounted_returns"] == "passed" else 0.0
     assert {k: v[1] for k, v in result.items() if k != TOTAL} == expected

@@ -22,6 +22,7 @@ import os
 import queue
 import re
 import secrets
+import sys
 import zlib
 from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -122,8 +123,8 @@ def grade(submissions: list[Path], out_dir: Path, timeout: float = 120, jobs: in
     if missing:
         raise FileNotFoundError(f"no such submission: {', '.join(missing)} (give notebooks "
                                 "or folders of notebooks)")
-    if jobs < 1:
-        raise ValueError(f"jobs must be at least 1, got {jobs}")
+    if not 1 <= jobs <= sandbox.MAX_JOBS:
+        raise ValueError(f"jobs must lie in 1..{sandbox.MAX_JOBS}, got {jobs}")
     if not timeout > 0:
         raise ValueError(f"timeout must be a positive number of seconds, got {timeout}")
     out_dir = Path(out_dir)
@@ -133,6 +134,10 @@ def grade(submissions: list[Path], out_dir: Path, timeout: float = 120, jobs: in
     solutions_dir = DEFAULT_SOLUTIONS_DIR if solutions_dir is None else Path(solutions_dir)
     if os.geteuid() == 0:
         sandbox.become_subreaper()  # so the zombies of killed sandboxes can be reaped
+        if not sandbox.privileges_can_be_dropped():
+            print("rlcourse grade: warning: the course or its environment lies in a folder other "
+                  "users cannot enter, so submissions run as root with resource limits only; "
+                  "move the repository (e.g. out of /root) for per-job uids", file=sys.stderr)
 
     results: list[_NotebookResult] = []
     pending: list[_Job] = []

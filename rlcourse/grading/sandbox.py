@@ -50,7 +50,11 @@ OK, TIMEOUT, OUTPUT_LIMIT, MEMORY_LIMIT, CRASHED = (
     "ok", "timeout", "output_limit", "memory_limit", "crashed")
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]  # the folder holding the rlcourse package
-SANDBOX_UID_BASE = 60000
+SANDBOX_UID_BASE = 100_000
+MAX_JOBS = 64
+# Each grader process takes its own block of MAX_JOBS uids (by its pid), so two graders on one
+# machine never share a uid, and neither's clean-up kills the other's sandboxes.
+_UID_BLOCKS = 16_384
 _MAX_MESSAGE = 400
 _PR_SET_PDEATHSIG, _PR_SET_DUMPABLE, _PR_SET_CHILD_SUBREAPER, _PR_SET_NO_NEW_PRIVS = 1, 4, 36, 38
 
@@ -112,16 +116,32 @@ def become_subreaper() -> bool:
     return _prctl(_PR_SET_CHILD_SUBREAPER, 1)
 
 
+def privileges_can_be_dropped() -> bool:
+    """True when grading runs as root and an unprivileged uid could still use the course.
+
+    The virtual environment and the repository must sit below folders that others may enter
+    (packages read their own data files by path, which no descriptor trick can redirect).
+    When they do not, for example a clone inside a 0700 ``/root``, submissions run under
+    the grader's own uid with the resource limits only, and ``grade`` says so.
+    """
+    if os.geteuid() != 0:
+        return False
+    repository = str(Path(__file__).resolve().parents[2])
+    return all(_enterable_by_others(path) for path in {sys.prefix, repository})
+
+
 def sandbox_uid(slot: int) -> int | None:
-    """The unprivileged uid of job slot ``slot`` when running as root, else None.
+    """The unprivileged uid of job slot ``slot`` when privileges can be dropped, else None.
 
     Uids that belong to a real account are skipped, so no real user's processes get killed.
     """
-    if os.geteuid() != 0:
+    if not privileges_can_be_dropped():
         return None
-    uid = SANDBOX_UID_BASE + slot
+    if not 0 <= slot < MAX_JOBS:
+        raise ValueError(f"slot must lie in 0..{MAX_JOBS - 1}, got {slot}")
+    uid = SANDBOX_UID_BASE + (os.getpid() % _UID_BLOCKS) * MAX_JOBS + slot
     while _uid_has_account(uid):
-        uid += 1000
+        uid += _UID_BLOCKS * MAX_JOBS  # past every block: still unique
     return uid
 
 
@@ -712,7 +732,8 @@ def _preload_stdlib(sources: list[str]) -> None:
 
 
 def _keep_stdlib_reachable() -> Any:
-    """Keep the interpreter's own folders importable after the privilege drop.
+    """Keep the interpreter's, the environment's and the course's folders importable after
+    the privilege drop.
 
     When they sit below a folder others cannot enter (a Python installed under a 0700
     ``/root``), a directory descriptor opened now, while privileged, stays usable: paths
@@ -720,7 +741,11 @@ def _keep_stdlib_reachable() -> Any:
     the function to call after the drop, which moves ``sys.path`` and the ``__path__`` of
     loaded packages onto those descriptors; None when nothing needs it.
     """
-    prefixes = {p for prefix in {sys.base_prefix, sys.base_exec_prefix}
+    # The interpreter, the virtual environment and the repository (an editable install) may
+    # all sit below such a folder, e.g. when CI clones the course into /root.
+    repository = str(Path(__file__).resolve().parents[2])
+    prefixes = {p for prefix in {sys.base_prefix, sys.base_exec_prefix, sys.prefix,
+                                 sys.exec_prefix, repository}
                 for p in (prefix, os.path.realpath(prefix))}
     opened = [(prefix, os.open(prefix, os.O_RDONLY | os.O_DIRECTORY))
               for prefix in sorted(prefixes, key=len, reverse=True)
