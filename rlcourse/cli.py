@@ -25,12 +25,12 @@ class UsageError(Exception):
 def _train(args: argparse.Namespace) -> int:
     import rlcourse  # noqa: F401  (registers the course's environments)
     from rlcourse.algos.registry import build_config, get_algorithm, parse_overrides
-    from rlcourse.envs.vector import make_vector_env
+    from rlcourse.envs.vector import check_env_id
     from rlcourse.runs import save_run
 
     try:
         algorithm = get_algorithm(args.algo)
-        make_vector_env(args.env, 1).close()  # a clear error for an unknown id, before training
+        check_env_id(args.env)  # a clear error for an unknown id, before anything is built
         overrides = parse_overrides(algorithm.config_type(), args.set or [])
         if args.seed is not None:
             overrides["seed"] = args.seed

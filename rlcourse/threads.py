@@ -10,7 +10,8 @@ import torch
 
 @contextlib.contextmanager
 def torch_threads(count: int) -> Iterator[None]:
-    """Run the block with ``torch.set_num_threads(count)``, then restore the previous setting.
+    """Run the block (or, as a decorator, the function) with ``torch.set_num_threads(count)``,
+    then restore the previous setting.
 
     Experiments on tiny tensors (tabular methods vectorised over runs) gain nothing from more
     threads but pay for their synchronisation: on a busy 2-core machine that made them several

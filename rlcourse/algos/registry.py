@@ -90,7 +90,13 @@ def _parse_value(key: str, text: str, hint: Any) -> Any:
                 return False
             raise ValueError
         if hint is int:
-            return int(float(text)) if float(text).is_integer() else int(text)
+            try:
+                return int(text)
+            except ValueError:
+                number = float(text)  # 1e5 for a step budget
+                if not number.is_integer():
+                    raise
+                return int(number)
         if hint is float:
             return float(text)
         if hint is str:

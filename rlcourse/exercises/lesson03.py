@@ -157,17 +157,24 @@ def _random_gamma(rng: np.random.Generator, batch: int) -> float | list:
     return gamma
 
 
-def _dqn_target_random(rng: np.random.Generator) -> list[Case]:
+def _random_target_cases(rng: np.random.Generator, make_case: Callable[..., Case],
+                         q_tables: int) -> list[Case]:
+    """Six random batches for a target exercise taking ``q_tables`` next-state Q tables."""
     cases = []
     for _ in range(6):
         batch, actions = int(rng.integers(1, 9)), int(rng.integers(2, 6))
         terminated, truncated = _random_done_flags(rng, batch)
-        cases.append(_dqn_case(
-            f"random batch of {batch} transitions, {actions} actions",
-            np.round(rng.normal(size=batch), 3).tolist(),
-            np.round(rng.normal(scale=2.0, size=(batch, actions)), 3).tolist(),
-            terminated, _random_gamma(rng, batch), "", truncated=truncated))
+        rewards = np.round(rng.normal(size=batch), 3).tolist()
+        tables = [np.round(rng.normal(scale=2.0, size=(batch, actions)), 3).tolist()
+                  for _ in range(q_tables)]
+        cases.append(make_case(f"random batch of {batch} transitions, {actions} actions",
+                               rewards, *tables, terminated, _random_gamma(rng, batch), "",
+                               truncated=truncated))
     return cases
+
+
+def _dqn_target_random(rng: np.random.Generator) -> list[Case]:
+    return _random_target_cases(rng, _dqn_case, q_tables=1)
 
 
 # --- double_dqn_target(rewards, next_q_online, next_q_target, terminated, gamma) -> y ---------
@@ -248,17 +255,7 @@ def _double_dqn_target_cases() -> list[Case]:
 
 
 def _double_dqn_target_random(rng: np.random.Generator) -> list[Case]:
-    cases = []
-    for _ in range(6):
-        batch, actions = int(rng.integers(1, 9)), int(rng.integers(2, 6))
-        terminated, truncated = _random_done_flags(rng, batch)
-        cases.append(_double_case(
-            f"random batch of {batch} transitions, {actions} actions",
-            np.round(rng.normal(size=batch), 3).tolist(),
-            np.round(rng.normal(scale=2.0, size=(batch, actions)), 3).tolist(),
-            np.round(rng.normal(scale=2.0, size=(batch, actions)), 3).tolist(),
-            terminated, _random_gamma(rng, batch), "", truncated=truncated))
-    return cases
+    return _random_target_cases(rng, _double_case, q_tables=2)
 
 
 # --- epsilon_greedy_actions(q_values, epsilon, uniform, random_actions) -> actions ----------

@@ -732,8 +732,7 @@ def _preload_stdlib(sources: list[str]) -> None:
 
 
 def _keep_stdlib_reachable() -> Any:
-    """Keep the interpreter's, the environment's and the course's folders importable after
-    the privilege drop.
+    """Keep the interpreter's own folders importable after the privilege drop.
 
     When they sit below a folder others cannot enter (a Python installed under a 0700
     ``/root``), a directory descriptor opened now, while privileged, stays usable: paths
@@ -741,11 +740,9 @@ def _keep_stdlib_reachable() -> Any:
     the function to call after the drop, which moves ``sys.path`` and the ``__path__`` of
     loaded packages onto those descriptors; None when nothing needs it.
     """
-    # The interpreter, the virtual environment and the repository (an editable install) may
-    # all sit below such a folder, e.g. when CI clones the course into /root.
-    repository = str(Path(__file__).resolve().parents[2])
-    prefixes = {p for prefix in {sys.base_prefix, sys.base_exec_prefix, sys.prefix,
-                                 sys.exec_prefix, repository}
+    # Only the interpreter's folders: the environment and the course must already be enterable
+    # (``privileges_can_be_dropped``), since packages also read data files by path.
+    prefixes = {p for prefix in {sys.base_prefix, sys.base_exec_prefix}
                 for p in (prefix, os.path.realpath(prefix))}
     opened = [(prefix, os.open(prefix, os.O_RDONLY | os.O_DIRECTORY))
               for prefix in sorted(prefixes, key=len, reverse=True)

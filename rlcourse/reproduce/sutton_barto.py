@@ -44,6 +44,7 @@ class CorridorCurves:
         return float(self.returns[:, -last:].mean())
 
 
+@torch_threads(1)  # (runs, 2) tensors: more threads only slow them down
 def corridor_reinforce(runs: int, episodes: int, alpha: float, alpha_w: float | None = None,
                        seed: int = 0, max_steps: int = 1000,
                        loss_fn: LossFn = reinforce_loss) -> CorridorCurves:
@@ -54,12 +55,6 @@ def corridor_reinforce(runs: int, episodes: int, alpha: float, alpha_w: float | 
     ``w <- w + alpha_w (G_t - w)`` step by step (Sutton & Barto's REINFORCE with baseline,
     gamma = 1). Episodes longer than ``max_steps`` are cut off there.
     """
-    with torch_threads(1):  # (runs, 2) tensors: more threads only slow them down
-        return _corridor_reinforce(runs, episodes, alpha, alpha_w, seed, max_steps, loss_fn)
-
-
-def _corridor_reinforce(runs: int, episodes: int, alpha: float, alpha_w: float | None,
-                        seed: int, max_steps: int, loss_fn: LossFn) -> CorridorCurves:
     if runs < 1 or episodes < 1:
         raise ValueError(f"runs and episodes must be positive, got {runs} and {episodes}")
     if alpha <= 0 or (alpha_w is not None and alpha_w <= 0):

@@ -30,6 +30,7 @@ FULL_ALPHAS = np.round(np.linspace(0.0, 1.0, 21), 3).tolist()  # steps of 0.05
 QUICK_ALPHAS = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]
 
 
+@torch_threads(1)  # tiny tensors (21 x 100 x 21): more threads only slow them down
 def random_walk_rms_errors(ns: list[int], alphas: list[float], runs: int = 100,
                            episodes: int = 10, seed: int = 0,
                            return_fn: ReturnFn = n_step_return) -> np.ndarray:
@@ -44,12 +45,6 @@ def random_walk_rms_errors(ns: list[int], alphas: list[float], runs: int = 100,
         raise ValueError(f"ns and alphas must be non-empty lists, got {ns} and {alphas}")
     if runs < 1 or episodes < 1:
         raise ValueError(f"runs and episodes must be positive, got {runs} and {episodes}")
-    with torch_threads(1):  # tiny tensors (21 x 100 x 21): more threads only slow them down
-        return _rms_errors(ns, alphas, runs, episodes, seed, return_fn)
-
-
-def _rms_errors(ns: list[int], alphas: list[float], runs: int, episodes: int, seed: int,
-                return_fn: ReturnFn) -> np.ndarray:
     rng = np.random.default_rng(seed)
     truth = torch.as_tensor(true_values())
     alpha = torch.tensor(alphas, dtype=torch.float64)
