@@ -5,7 +5,8 @@
 
 For each seed both implementations train once, in this process, one after the other (their
 order alternates between seeds so that neither always meets the machine warmer): ours with
-``DEFAULTS["CartPole-v1"]`` of ``rlcourse.algos.dqn``, SB3 with RL Zoo's tuned CartPole
+``DEFAULTS["CartPole-v1"]`` of ``rlcourse.algos.dqn`` (whose greedy evaluations every
+5,000 steps, which pick the network it returns, count in its time), SB3 with RL Zoo's tuned CartPole
 hyperparameters (hyperparams/dqn.yml: lr 2.3e-3, batch 64, buffer 1e5, learning_starts 1000,
 gamma 0.99, target_update_interval 10, train_freq 256, gradient_steps 128, exploration 0.16 to
 0.04, net_arch [256, 256], 5e4 steps). Each trained agent is then judged by the same greedy

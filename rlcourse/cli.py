@@ -25,8 +25,9 @@ class UsageError(Exception):
 def _train(args: argparse.Namespace) -> int:
     import rlcourse  # noqa: F401  (registers the course's environments)
     from rlcourse.algos.registry import build_config, get_algorithm, parse_overrides
+    from rlcourse.checkpoints import save_checkpoint
     from rlcourse.envs.vector import check_env_id
-    from rlcourse.runs import save_run
+    from rlcourse.runs import save_run, write_json
 
     try:
         algorithm = get_algorithm(args.algo)
@@ -42,10 +43,22 @@ def _train(args: argparse.Namespace) -> int:
     if is_quick() and args.total_steps is None:
         config.total_steps = max(config.total_steps // 20, 1_000)
     out = Path(args.out or f"runs/{args.algo}-{args.env.replace('/', '-')}-seed{config.seed}")
-    result = algorithm.train()(config, progress=None if args.progress else False)
     run_config = {"algo": args.algo, "env_id": args.env, "seed": config.seed,
-                  "quick": is_quick(), "config": dataclasses.asdict(config),
-                  "train_wall_s": round(result.wall_s, 3)}
+                  "quick": is_quick(), "config": dataclasses.asdict(config)}
+    extra = {}
+    if getattr(config, "eval_interval", 0):
+        def save_best(steps: int, checkpoint: dict) -> None:
+            # A long run keeps its best network on disk from the first evaluation on.
+            out.mkdir(parents=True, exist_ok=True)
+            write_json(out / "config.json", {**run_config, "selected_step": steps})
+            save_checkpoint(out / "model.pt", checkpoint)
+
+        extra["on_best"] = save_best
+    result = algorithm.train()(config, progress=None if args.progress else False, **extra)
+    run_config["train_wall_s"] = round(result.wall_s, 3)
+    if getattr(result, "evaluations", None):
+        run_config["selected_step"] = result.selected_step
+        run_config["evaluations"] = result.evaluations
     save_run(out, run_config, result.log, result.checkpoint(), f"{args.algo} on {args.env}")
     print(f"trained {args.algo} on {args.env} for {result.log.steps[-1] if result.log.steps else 0}"
           f" steps in {result.wall_s:.1f} s; mean return of the last 100 episodes "
@@ -68,16 +81,31 @@ def _load_agent(run_dir: str, deterministic: bool = True) -> tuple[Any, str]:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from rlcourse.evaluation import evaluate
 
     if args.episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
     act_fn, env_id = _load_agent(args.dir, deterministic=not args.stochastic)
-    result = evaluate(act_fn, env_id, episodes=args.episodes, seed=args.seed)
+    result = evaluate(act_fn, env_id, episodes=args.episodes, seed=args.seed,
+                      info_key=args.info)
+    summary = result.summary()
+    if args.info is not None:
+        values = np.array(result.info)
+        if np.isnan(values).any():
+            raise UsageError(f"{env_id} does not report {args.info!r} in its info at the end "
+                             "of every episode; leave --info out or name a key it reports")
+        summary[args.info] = {"mean": float(values.mean()), "std": float(values.std()),
+                              "min": float(values.min()), "max": float(values.max())}
     if args.json:
-        print(json.dumps(result.summary()))
+        print(json.dumps(summary))
     else:
         print(f"{env_id}: {result}")
+        if args.info is not None:
+            stats = summary[args.info]
+            print(f"{args.info}: mean {stats['mean']:.2f} +- {stats['std']:.2f} "
+                  f"(min {stats['min']:.2f}, max {stats['max']:.2f})")
     return 0
 
 
@@ -134,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--episodes", type=int, default=100)
     evaluate.add_argument("--seed", type=int, default=0)
     evaluate.add_argument("--json", action="store_true")
+    evaluate.add_argument("--info", metavar="KEY",
+                          help="also summarise this entry of each episode's final info (Flappy "
+                               "Bird: score, the pipes passed)")
     evaluate.add_argument("--stochastic", action="store_true",
                           help="sample actions instead of taking the most likely one")
     evaluate.set_defaults(func=_evaluate)

@@ -61,31 +61,38 @@ def evaluate(act_fn: ActFn, env_id: str, episodes: int = 100, seed: int = 0,
              env_kwargs: dict | None = None, info_key: str | None = None) -> EvaluationResult:
     """Run ``episodes`` test episodes and summarise their returns.
 
-    The episodes run side by side in a synchronous vector environment: copy ``i`` is reset once
-    with seed ``seed + i`` and only its first episode counts, so the result depends on ``seed``
-    alone. ``act_fn`` maps a batch of observations to a batch of actions. With ``info_key``,
-    the result's ``info`` also holds that entry of each episode's final ``info`` dict (a game's
-    own score, when it differs from the return).
+    The episodes run side by side, one environment each: environment ``i`` is reset once with
+    seed ``seed + i`` and plays that one episode, so the result depends on ``seed`` alone.
+    Each step, ``act_fn`` maps the batch of observations of the episodes still running to
+    their actions; a finished episode is not stepped again (which matters when steps are
+    expensive, as for rendered frames). With ``info_key``, the result's ``info`` also holds
+    that entry of each episode's final ``info`` dict (a game's own score, when it differs from
+    the return; NaN where the game does not report it).
     """
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    envs = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="sync",
-                        **(env_kwargs or {}))
+    envs = [gym.make(env_id, **(env_kwargs or {})) for _ in range(episodes)]
+    dtype = envs[0].observation_space.dtype
     try:
         with torch_threads(1):  # batches of small forward passes: see ReinforceConfig
-            obs, _ = envs.reset(seed=seed)
+            obs = [env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]
             totals = np.zeros(episodes)
             final_info = np.full(episodes, np.nan)
-            running = np.ones(episodes, dtype=bool)
-            while running.any():
-                obs, rewards, terminated, truncated, infos = envs.step(act_fn(obs))
-                totals += np.where(running, rewards, 0.0)
-                if info_key is not None and info_key in infos:
-                    present = running & infos.get(f"_{info_key}", True)
-                    final_info = np.where(present, infos[info_key], final_info)
-                running &= ~(terminated | truncated)
+            running = list(range(episodes))
+            while running:
+                actions = act_fn(np.asarray(np.stack([obs[i] for i in running]), dtype=dtype))
+                still_running = []
+                for i, action in zip(running, actions, strict=True):
+                    obs[i], reward, terminated, truncated, info = envs[i].step(action)
+                    totals[i] += float(reward)
+                    if info_key is not None and info_key in info:
+                        final_info[i] = float(info[info_key])
+                    if not (terminated or truncated):
+                        still_running.append(i)
+                running = still_running
     finally:
-        envs.close()
+        for env in envs:
+            env.close()
     return EvaluationResult(float(totals.mean()), float(totals.std()), float(totals.min()),
                             float(totals.max()), episodes, tuple(float(x) for x in totals),
                             tuple(float(x) for x in final_info) if info_key else ())

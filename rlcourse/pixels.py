@@ -120,12 +120,20 @@ class FrameStack(gym.Wrapper):
         return np.stack(self.frames), reward, terminated, truncated, info
 
 
-def make_flappy_bird_pixels(stack: int = STACK, **kwargs: Any) -> gym.Env:
+def make_flappy_bird_pixels(stack: int = STACK, render_mode: str | None = "rgb_array",
+                            **kwargs: Any) -> gym.Env:
     """Flappy Bird through the whole pipeline: observations ``(4, 84, 84)`` uint8.
 
     ``kwargs`` go to ``FlappyBird-v0`` (for example ``pipe_gap``); the lidar is turned off.
+    The pipeline reads rendered frames, so the game always renders ``rgb_array``; asking for
+    that mode (as ``rlcourse video`` does) or for none is accepted, and ``render()`` returns
+    the full-size RGB frame.
     """
     import flappy_bird_gymnasium  # noqa: F401  (registers FlappyBird-v0)
+
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError("the Flappy Bird pixel pipeline renders its own rgb_array frames: "
+                         f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
 
     env = gym.make("FlappyBird-v0", render_mode="rgb_array", use_lidar=False, **kwargs)
     background = flappy_bird_background(kwargs.get("background", "day") or "day")

@@ -20,6 +20,7 @@ from rlcourse.algos.dqn import (
     QNetwork,
     act_fn_from_checkpoint,
     epsilon_greedy,
+    greedy_evaluation,
     linear_epsilon,
     q_network_spec_for,
     soft_update,
@@ -159,6 +160,42 @@ def test_every_option_trains_and_counts_steps():
     assert act(np.zeros((3, 4), dtype=np.float32)).shape == (3,)
 
 
+def test_evaluation_during_training_keeps_the_best_network_and_changes_nothing_else():
+    plain = train(short_config(total_steps=3_000), progress=False)
+    saved = []
+    evaluated = train(short_config(total_steps=3_000, eval_interval=1_000, eval_episodes=3),
+                      progress=False, on_best=lambda steps, checkpoint: saved.append(
+                          (steps, checkpoint)))
+    # The evaluations draw from none of training's random streams.
+    assert evaluated.log.returns == plain.log.returns
+    # Every 1,000 steps (4 copies step together, so up to 3 more) and once at the end.
+    steps = [e["steps"] for e in evaluated.evaluations]
+    assert len(steps) == 3 and all(0 <= s - 1_000 * k < 4 for k, s in enumerate(steps, 1))
+    means = [e["mean"] for e in evaluated.evaluations]
+    best = int(np.argmax(means))
+    assert evaluated.selected_step == evaluated.evaluations[best]["steps"]
+    assert evaluated.checkpoint()["selected_step"] == evaluated.selected_step
+    # The returned network is the best one: evaluated again, it scores the best mean.
+    again = greedy_evaluation(evaluated.q_net, evaluated.config)
+    assert again.mean == pytest.approx(means[best])
+    # on_best fired for each new best, the last of them being the returned network.
+    assert [steps for steps, _ in saved][-1] == evaluated.selected_step
+    assert all(np.diff([means[[e["steps"] for e in evaluated.evaluations].index(steps)]
+                        for steps, _ in saved]) > 0)
+    for name, tensor in saved[-1][1]["q_state"].items():
+        torch.testing.assert_close(tensor, evaluated.q_net.state_dict()[name])
+    if best != len(means) - 1:  # then the last network differs from the one returned
+        assert any(not torch.equal(tensor, evaluated.q_net.state_dict()[name])
+                   for name, tensor in plain.q_net.state_dict().items())
+
+
+def test_evaluation_settings_are_validated():
+    with pytest.raises(ValueError, match="eval_interval must be non-negative"):
+        train(DQNConfig(eval_interval=-1), progress=False)
+    with pytest.raises(ValueError, match="eval_episodes must be at least 1"):
+        train(DQNConfig(eval_interval=100, eval_episodes=0), progress=False)
+
+
 # --- the pixel pipeline, on real Flappy Bird frames -------------------------------------------
 
 
@@ -233,6 +270,21 @@ def test_flappy_bird_vector_id_has_the_features_and_a_time_limit():
 # --- the command line and the shipped agent ---------------------------------------------------
 
 
+def test_cli_train_with_evaluations_records_the_selected_network(tmp_path, capsys):
+    out = tmp_path / "dqn-cartpole"
+    assert main(["train", "dqn", "--env", "CartPole-v1", "--total-steps", "2000", "--set",
+                 "eval_interval=1000", "--set", "eval_episodes=2", "--out", str(out),
+                 "--no-progress"]) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert len(config["evaluations"]) == 2
+    best = max(config["evaluations"], key=lambda e: e["mean"])
+    assert config["selected_step"] == best["steps"]
+    capsys.readouterr()
+    assert main(["evaluate", str(out), "--episodes", "2", "--seed",
+                 str(config["config"]["eval_seed"]), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["mean"] == pytest.approx(best["mean"])
+
+
 def test_cli_train_and_evaluate(tmp_path, capsys):
     out = tmp_path / "dqn-cartpole"
     assert main(["train", "dqn", "--env", "CartPole-v1", "--total-steps", "2000", "--out",
@@ -256,6 +308,23 @@ def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
     assert main(["evaluate", str(run_dir), "--episodes", "10", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["mean"] >= 200, summary  # the full check: 100 episodes, see the README
+
+
+@pytest.mark.parametrize("name, episodes, least_mean_pipes", [
+    ("dqn-FlappyBirdVector-v0", 10, 50.0),  # 100 episodes in notebooks/03_dqn.ipynb
+])
+def test_shipped_flappy_bird_agents_pass_pipes(name, episodes, least_mean_pipes, capsys):
+    run_dir = AGENTS / name
+    assert {p.name for p in run_dir.iterdir()} >= {"config.json", "metrics.csv", "model.pt",
+                                                    "curve.png"}
+    assert sum(p.stat().st_size for p in run_dir.iterdir()) < 8_000_000
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["selected_step"] in [e["steps"] for e in config["evaluations"]]
+    capsys.readouterr()
+    assert main(["evaluate", str(run_dir), "--episodes", str(episodes), "--seed", "10000",
+                 "--info", "score", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["score"]["mean"] >= least_mean_pipes, summary
 
 
 @pytest.mark.learning

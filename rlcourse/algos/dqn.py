@@ -29,6 +29,10 @@ Options, each one line of the target or the network:
   * ``n_step``: ``y = sum_{k<m} gamma^k r_{j+k} + gamma^m (1 - terminated) max_a Q'(s_{j+m}, a)``
     with ``m = n`` or fewer at an episode's end (``rlcourse.replay.NStepAccumulator``).
 
+Keeping the best network: with ``eval_interval > 0`` the greedy policy is played every
+``eval_interval`` steps and at the end on the same ``eval_episodes`` episodes, and ``train``
+returns the network with the best mean return (a greedy policy can get worse with training).
+
 Pixel observations (``(4, 84, 84)`` uint8, e.g. ``rlcourse/FlappyBirdPixels-v0``) select the
 convolutional network of the Nature paper and the frame-efficient replay memory.
 
@@ -52,7 +56,7 @@ from torch import nn
 
 import rlcourse.envs.flappy  # noqa: F401  (registers the course's Flappy Bird ids)
 from rlcourse.envs.vector import make_vector_env
-from rlcourse.evaluation import ActFn
+from rlcourse.evaluation import ActFn, EvaluationResult, evaluate
 from rlcourse.networks import mlp
 from rlcourse.progress import progress_bar
 from rlcourse.replay import FrameStackReplay, NStepAccumulator, ReplayBuffer, ReplaySample
@@ -112,6 +116,14 @@ class DQNConfig:
     torch_threads: int = 1
     """Threads torch may use while training (see ``ReinforceConfig.torch_threads``; a
     convolutional network on pixels may gain from 2)."""
+    eval_interval: int = 0
+    """Every this many steps (and at the end), evaluate the greedy policy; training then
+    returns the best network evaluated, not the last. 0 = no evaluation, the last network."""
+    eval_episodes: int = 10
+    """Episodes per evaluation during training."""
+    eval_seed: int = 1_000_000
+    """Evaluation episode ``i`` is seeded ``eval_seed + i``, the same each time, so that
+    networks are compared on the same episodes; away from the seeds a final test uses."""
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first setting that is out of range."""
@@ -141,6 +153,9 @@ class DQNConfig:
             (self.n_step >= 1, "n_step must be at least 1"),
             (self.seed >= 0, "seed must be non-negative"),
             (self.torch_threads >= 1, "torch_threads must be at least 1"),
+            (self.eval_interval >= 0, "eval_interval must be non-negative (0 = none)"),
+            (self.eval_episodes >= 1, "eval_episodes must be at least 1"),
+            (self.eval_seed >= 0, "eval_seed must be non-negative"),
         ]
         for ok, message in checks:
             if not ok:
@@ -150,38 +165,44 @@ class DQNConfig:
 # Tuned defaults per environment (measured on a 2-core CPU; see benchmarks/dqn_vs_sb3.py and
 # the commands that made notebooks/agents/); anything not listed keeps the dataclass default.
 DEFAULTS: dict[str, dict] = {
-    # Greedy mean over 100 episodes >= 475 for seeds 0, 1, 2 and 4 of 0-4 (seed 3: 374); the
-    # hard target copies (target_update_interval 500) solved only 2 of seeds 0-2.
+    # Greedy mean over 100 test episodes: 500 for each of seeds 0-4, keeping the best of the
+    # evaluations every 5k steps (the last network of seed 3 scores 374); the hard target
+    # copies (target_update_interval 500) solved only 2 of seeds 0-2.
     "CartPole-v1": {"total_steps": 50_000, "num_envs": 4, "learning_rate": 1e-3,
                     "batch_size": 64, "buffer_size": 50_000, "learning_starts": 1_000,
                     "train_freq": 2, "gradient_steps": 1, "tau": 0.01,
                     "exploration_fraction": 0.2, "exploration_final_eps": 0.02,
                     "hidden_sizes": [256, 256], "double": True, "n_step": 3,
-                    "anneal_lr": True},
+                    "anneal_lr": True, "eval_interval": 5_000, "eval_episodes": 20},
     "LunarLander-v3": {"total_steps": 500_000, "num_envs": 4, "learning_rate": 5e-4,
                        "batch_size": 128, "buffer_size": 200_000, "learning_starts": 10_000,
                        "train_freq": 4, "gradient_steps": 1, "target_update_interval": 1_000,
                        "exploration_fraction": 0.1, "exploration_final_eps": 0.02,
                        "hidden_sizes": [256, 256], "double": True, "n_step": 3,
                        "anneal_lr": True},
-    # Seed 0: 81 pipes on average over 100 greedy episodes (max 264); 500k steps did worse
-    # (57), the training return peaking near 225k steps and then falling.
-    "rlcourse/FlappyBirdVector-v0": {"total_steps": 300_000, "num_envs": 4,
+    # Pipes passed on average over 100 greedy test episodes (evaluation seed 10000): seed 0
+    # 131.62 (the shipped agent), seed 1 99.42, seed 2 153.78; paper 001: 109.54. The greedy
+    # policy peaks and falls again during training, so the best of 20 evaluations is kept.
+    "rlcourse/FlappyBirdVector-v0": {"total_steps": 500_000, "num_envs": 4,
                                      "learning_rate": 1e-3, "batch_size": 128,
                                      "buffer_size": 100_000, "learning_starts": 5_000,
                                      "train_freq": 4, "target_update_interval": 1_000,
                                      "exploration_fraction": 0.05,
                                      "exploration_initial_eps": 0.1,
                                      "exploration_final_eps": 0.0, "hidden_sizes": [128, 128],
-                                     "double": True, "n_step": 3, "anneal_lr": True},
-    # Not tuned yet (the long pixel run is still to do); 50k frames of replay take 350 MB.
-    "rlcourse/FlappyBirdPixels-v0": {"total_steps": 1_000_000, "num_envs": 1,
-                                     "learning_rate": 1e-4, "batch_size": 32,
-                                     "buffer_size": 50_000, "learning_starts": 10_000,
-                                     "train_freq": 4, "target_update_interval": 5_000,
+                                     "double": True, "n_step": 3, "anneal_lr": True,
+                                     "eval_interval": 25_000, "eval_episodes": 20},
+    # One run of 300k steps (about 90 minutes on one core of a 2-core CPU; see
+    # notebooks/agents/dqn-FlappyBirdPixels-v0); 50k frames of replay take 350 MB.
+    "rlcourse/FlappyBirdPixels-v0": {"total_steps": 300_000, "num_envs": 1,
+                                     "learning_rate": 2.5e-4, "batch_size": 32,
+                                     "buffer_size": 50_000, "learning_starts": 5_000,
+                                     "train_freq": 4, "target_update_interval": 1_000,
                                      "exploration_fraction": 0.1,
-                                     "exploration_initial_eps": 0.5,
-                                     "exploration_final_eps": 0.0, "double": True},
+                                     "exploration_initial_eps": 0.1,
+                                     "exploration_final_eps": 0.0, "double": True,
+                                     "anneal_lr": True, "eval_interval": 30_000,
+                                     "eval_episodes": 5},
 }
 
 
@@ -444,22 +465,37 @@ class TrainResult:
     config: DQNConfig
     network_spec: dict[str, Any]
     wall_s: float
+    evaluations: list[dict[str, float]] = field(default_factory=list)
+    """With ``config.eval_interval``: ``{steps, mean, std}`` of each greedy evaluation."""
+    selected_step: int | None = None
+    """The step whose network ``q_net`` is (the best evaluation's), None without evaluation."""
 
     def checkpoint(self) -> dict:
         """A ``weights_only``-safe checkpoint dict."""
         return {"algo": "dqn", "network_spec": dict(self.network_spec),
-                "q_state": self.q_net.state_dict(), "config": asdict(self.config)}
+                "q_state": self.q_net.state_dict(), "config": asdict(self.config),
+                "selected_step": self.selected_step}
 
 
 def train(config: DQNConfig, progress: bool | None = None,
           callback: Callable[[int, EpisodeLog], bool] | None = None,
-          target_fn: TargetFn | None = None) -> TrainResult:
+          target_fn: TargetFn | None = None,
+          on_best: Callable[[int, dict], None] | None = None) -> TrainResult:
     """Train a Q-network with DQN (and its Double / Dueling / n-step options).
+
+    With ``config.eval_interval``, the greedy policy ``argmax_a Q_theta(s, a)`` is evaluated
+    every ``eval_interval`` steps and at the end, on the same ``eval_episodes`` episodes each
+    time, and the network with the best mean return is returned: DQN's greedy policy can get
+    worse with more training, and this keeps the best one seen. The evaluations use their own
+    environments and draw nothing from training's random streams, so the training itself is the
+    same with or without them.
 
     Args:
         config: hyperparameters (validated first).
         progress: show a progress bar (None: only in notebooks and terminals).
         callback: called whenever episodes finish with ``(steps, log)``; return True to stop.
+        on_best: called with ``(steps, checkpoint)`` whenever an evaluation finds a new best
+            network (the CLI writes it to disk, so a long run that is stopped loses nothing).
         target_fn: ``targets (B,) = target_fn(rewards, next_q_target, next_q_online,
             terminated, n_steps, gamma)`` replaces ``bootstrapped_target`` (the exercises plug
             a student's target in here). Tensors are ``(B,)`` except the next states'
@@ -468,12 +504,24 @@ def train(config: DQNConfig, progress: bool | None = None,
     """
     config.validate()
     with torch_threads(config.torch_threads):
-        return _train(config, progress, callback, target_fn)
+        return _train(config, progress, callback, target_fn, on_best)
+
+
+def greedy_evaluation(q_net: QNetwork, config: DQNConfig) -> EvaluationResult:
+    """``config.eval_episodes`` episodes of ``argmax_a Q(s, a)`` seeded from ``eval_seed``."""
+    dtype = np.uint8 if q_net.spec["kind"] == "conv" else np.float32
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return q_net(torch.as_tensor(np.asarray(obs, dtype=dtype))).argmax(dim=1).numpy()
+
+    return evaluate(act, config.env_id, config.eval_episodes, config.eval_seed)
 
 
 def _train(config: DQNConfig, progress: bool | None,
            callback: Callable[[int, EpisodeLog], bool] | None,
-           target_fn: TargetFn | None) -> TrainResult:
+           target_fn: TargetFn | None,
+           on_best: Callable[[int, dict], None] | None) -> TrainResult:
     seed_everything(config.seed)
     rng = np.random.default_rng(config.seed)
     envs = make_vector_env(config.env_id, config.num_envs)
@@ -511,6 +559,22 @@ def _train(config: DQNConfig, progress: bool | None,
     episode_return = np.zeros(config.num_envs)
     episode_length = np.zeros(config.num_envs, dtype=np.int64)
     steps = steps_since_round = steps_since_sync = 0
+    evaluations: list[dict[str, float]] = []
+    best: tuple[float, int, dict] | None = None  # (mean return, step, the network's state)
+    next_evaluation = config.eval_interval or None
+
+    def evaluate_and_keep_best() -> None:
+        nonlocal best
+        score = greedy_evaluation(q_net, config)
+        evaluations.append({"steps": steps, "mean": score.mean, "std": score.std})
+        if best is None or score.mean > best[0]:
+            best = (score.mean, steps, copy.deepcopy(q_net.state_dict()))
+            if on_best is not None:
+                on_best(steps, {"algo": "dqn", "network_spec": dict(spec),
+                                "q_state": best[2], "config": asdict(config),
+                                "selected_step": steps})
+        bar.set_postfix(greedy=f"{score.mean:.1f}", best=f"{best[0]:.1f}")
+
     start = time.perf_counter()
     bar = progress_bar(config.total_steps, f"dqn {config.env_id}", progress)
     try:
@@ -582,12 +646,23 @@ def _train(config: DQNConfig, progress: bool | None,
                 target_net.load_state_dict(q_net.state_dict())
 
             bar.update(min(new_steps, max(config.total_steps - bar.n, 0)))
+            if next_evaluation is not None and steps >= next_evaluation:
+                next_evaluation += config.eval_interval
+                if steps < config.total_steps:  # the last network is evaluated below
+                    evaluate_and_keep_best()
             if ended.any() and callback is not None and callback(steps, log):
                 break
+        if config.eval_interval:
+            evaluate_and_keep_best()
     finally:
         bar.close()
         envs.close()
-    return TrainResult(q_net, log, config, spec, time.perf_counter() - start)
+    selected_step = None
+    if best is not None:
+        q_net.load_state_dict(best[2])
+        selected_step = best[1]
+    return TrainResult(q_net, log, config, spec, time.perf_counter() - start, evaluations,
+                       selected_step)
 
 
 # --- rebuilding a trained agent --------------------------------------------------------------
