@@ -41,6 +41,9 @@ release: setup
 
 benchmark: setup
 	$(BIN)/python benchmarks/reinforce_cartpole.py
+	$(BIN)/python benchmarks/replay_memory.py
+	$(BIN)/pip install -q -e ".[benchmark]"
+	$(BIN)/python benchmarks/dqn_vs_sb3.py
 
 lint: setup
 	$(BIN)/ruff check rlcourse tests benchmarks notebooks solutions

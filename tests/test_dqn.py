@@ -261,6 +261,15 @@ def test_dqn_trains_from_pixels_briefly():
     assert act(np.zeros((2, 4, 84, 84), dtype=np.uint8)).shape == (2,)
 
 
+def test_pixel_id_renders_full_frames_and_refuses_other_render_modes():
+    env = gym.make("rlcourse/FlappyBirdPixels-v0", render_mode="rgb_array")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (4, 84, 84) and env.render().shape == (512, 288, 3)
+    env.close()
+    with pytest.raises(ValueError, match="render_mode must be 'rgb_array' or None"):
+        gym.make("rlcourse/FlappyBirdPixels-v0", render_mode="human")
+
+
 def test_flappy_bird_vector_id_has_the_features_and_a_time_limit():
     env = gym.make("rlcourse/FlappyBirdVector-v0")
     assert env.observation_space.shape == (12,) and env.spec.max_episode_steps == 10_000
@@ -312,6 +321,7 @@ def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
 
 @pytest.mark.parametrize("name, episodes, least_mean_pipes", [
     ("dqn-FlappyBirdVector-v0", 10, 50.0),  # 100 episodes in notebooks/03_dqn.ipynb
+    ("dqn-FlappyBirdPixels-v0", 2, 1.0),  # a random policy passes none
 ])
 def test_shipped_flappy_bird_agents_pass_pipes(name, episodes, least_mean_pipes, capsys):
     run_dir = AGENTS / name
@@ -325,6 +335,13 @@ def test_shipped_flappy_bird_agents_pass_pipes(name, episodes, least_mean_pipes,
                  "--info", "score", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["score"]["mean"] >= least_mean_pipes, summary
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in AGENTS.iterdir() if p.is_dir()))
+def test_every_shipped_agent_makes_a_video(name, tmp_path, capsys):
+    out = tmp_path / f"{name}.mp4"
+    assert main(["video", str(AGENTS / name), "--out", str(out), "--max-steps", "30"]) == 0
+    assert out.stat().st_size > 1_000 and " frames, " in capsys.readouterr().out
 
 
 @pytest.mark.learning

@@ -20,6 +20,21 @@ def test_evaluate_summarises_each_episode_once():
     assert set(result.summary()) == {"mean", "std", "min", "max", "episodes"}
 
 
+def test_evaluate_steps_only_the_episodes_still_running():
+    batch_sizes, rng = [], np.random.default_rng(0)
+
+    def random_policy(obs):
+        batch_sizes.append(len(obs))
+        return rng.integers(0, 2, size=len(obs))
+
+    result = evaluate(random_policy, "CartPole-v1", episodes=8, seed=0)
+    # Every CartPole step earns 1, so each return is its episode's length: the policy saw each
+    # observation of each episode once, and never one from an episode that had ended.
+    assert sum(batch_sizes) == sum(result.returns)
+    assert batch_sizes[0] == 8 and batch_sizes == sorted(batch_sizes, reverse=True)
+    assert len(batch_sizes) == result.max
+
+
 def test_evaluate_reports_an_info_entry_per_episode():
     import rlcourse  # noqa: F401  (registers the Flappy Bird ids)
 

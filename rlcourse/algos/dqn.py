@@ -192,8 +192,9 @@ DEFAULTS: dict[str, dict] = {
                                      "exploration_final_eps": 0.0, "hidden_sizes": [128, 128],
                                      "double": True, "n_step": 3, "anneal_lr": True,
                                      "eval_interval": 25_000, "eval_episodes": 20},
-    # One run of 300k steps (about 90 minutes on one core of a 2-core CPU; see
-    # notebooks/agents/dqn-FlappyBirdPixels-v0); 50k frames of replay take 350 MB.
+    # Seed 0 (notebooks/agents/dqn-FlappyBirdPixels-v0): 300k steps in 113 minutes on one
+    # core of a 2-core CPU that was doing other work too, its 10 greedy evaluations included;
+    # the best of them came at 120k steps. 50k frames of replay take 350 MB.
     "rlcourse/FlappyBirdPixels-v0": {"total_steps": 300_000, "num_envs": 1,
                                      "learning_rate": 2.5e-4, "batch_size": 32,
                                      "buffer_size": 50_000, "learning_starts": 5_000,
