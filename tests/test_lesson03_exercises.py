@@ -19,6 +19,12 @@ def first_failure(name, fn):
     return failures[0]
 
 
+def failing_check_output(name, fn, capsys):
+    """What ``check`` prints for ``fn``, after asserting that the check fails."""
+    assert not check(name, fn)
+    return capsys.readouterr().out
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_references_pass_fixed_and_random_cases(name):
     exercise = get_exercise(name)
@@ -46,8 +52,7 @@ def test_bootstrapping_through_termination_is_diagnosed(capsys):
     def through_termination(rewards, next_q_values, terminated, gamma):
         return rewards + gamma * next_q_values.max(dim=1).values
 
-    assert not check("dqn_target", through_termination)
-    out = capsys.readouterr().out
+    out = failing_check_output("dqn_target", through_termination, capsys)
     assert "case 'termination stops the bootstrap'" in out
     assert "y_1 should be -1, you returned 2.6 (you bootstrapped through termination" in out
     assert "hint:" in out
@@ -80,8 +85,7 @@ def test_max_of_target_in_double_dqn_is_diagnosed(capsys):
     def max_of_target(rewards, next_q_online, next_q_target, terminated, gamma):
         return rewards + gamma * (~terminated) * next_q_target.max(dim=1).values
 
-    assert not check("double_dqn_target", max_of_target)
-    out = capsys.readouterr().out
+    out = failing_check_output("double_dqn_target", max_of_target, capsys)
     assert "y_0 should be 2.8, you returned 6.4 (you took max_a Q_target(s', a), the plain DQN" \
            " target" in out
 
@@ -108,8 +112,7 @@ def test_exploring_when_uniform_at_least_epsilon_is_diagnosed(capsys):
     def backwards(q_values, epsilon, uniform, random_actions):
         return torch.where(uniform >= epsilon, random_actions, q_values.argmax(dim=1))
 
-    assert not check("epsilon_greedy_actions", backwards)
-    out = capsys.readouterr().out
+    out = failing_check_output("epsilon_greedy_actions", backwards, capsys)
     assert "the action of state 0 should be 1, you returned 2 (you explored where uniform >= " \
            "epsilon" in out
 
@@ -138,8 +141,7 @@ def test_sampling_from_the_unfilled_part_is_diagnosed(capsys):
         index = rng.integers(0, len(memory["rewards"]), size=batch_size)
         return {name: values[index] for name, values in memory.items()}
 
-    assert not check("sample_minibatch", whole_capacity)
-    out = capsys.readouterr().out
+    out = failing_check_output("sample_minibatch", whole_capacity, capsys)
     assert "case 'partly filled: 3 of 8 slots hold transitions'" in out
     assert "only slots 0..2 hold transitions (size = 3" in out
     assert "draw indices from [0, size)" in out

@@ -473,9 +473,15 @@ class TrainResult:
 
     def checkpoint(self) -> dict:
         """A ``weights_only``-safe checkpoint dict."""
-        return {"algo": "dqn", "network_spec": dict(self.network_spec),
-                "q_state": self.q_net.state_dict(), "config": asdict(self.config),
-                "selected_step": self.selected_step}
+        return dqn_checkpoint(self.network_spec, self.q_net.state_dict(), self.config,
+                              self.selected_step)
+
+
+def dqn_checkpoint(network_spec: dict[str, Any], q_state: dict[str, torch.Tensor],
+                   config: DQNConfig, selected_step: int | None) -> dict:
+    """The checkpoint dict that ``q_network_from_checkpoint`` reads (``weights_only``-safe)."""
+    return {"algo": "dqn", "network_spec": dict(network_spec), "q_state": q_state,
+            "config": asdict(config), "selected_step": selected_step}
 
 
 def train(config: DQNConfig, progress: bool | None = None,
@@ -510,13 +516,8 @@ def train(config: DQNConfig, progress: bool | None = None,
 
 def greedy_evaluation(q_net: QNetwork, config: DQNConfig) -> EvaluationResult:
     """``config.eval_episodes`` episodes of ``argmax_a Q(s, a)`` seeded from ``eval_seed``."""
-    dtype = np.uint8 if q_net.spec["kind"] == "conv" else np.float32
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return q_net(torch.as_tensor(np.asarray(obs, dtype=dtype))).argmax(dim=1).numpy()
-
-    return evaluate(act, config.env_id, config.eval_episodes, config.eval_seed)
+    return evaluate(q_network_act_fn(q_net), config.env_id, config.eval_episodes,
+                    config.eval_seed)
 
 
 def _train(config: DQNConfig, progress: bool | None,
@@ -571,9 +572,7 @@ def _train(config: DQNConfig, progress: bool | None,
         if best is None or score.mean > best[0]:
             best = (score.mean, steps, copy.deepcopy(q_net.state_dict()))
             if on_best is not None:
-                on_best(steps, {"algo": "dqn", "network_spec": dict(spec),
-                                "q_state": best[2], "config": asdict(config),
-                                "selected_step": steps})
+                on_best(steps, dqn_checkpoint(spec, best[2], config, steps))
         bar.set_postfix(greedy=f"{score.mean:.1f}", best=f"{best[0]:.1f}")
 
     start = time.perf_counter()
@@ -698,7 +697,14 @@ def act_fn_from_checkpoint(checkpoint: dict[str, Any], env_id: str,
                          f"{q_net.spec['obs_shape']}, but {env_id} gives {expected['obs_shape']}")
     epsilon = 0.0 if deterministic else float(
         checkpoint.get("config", {}).get("exploration_final_eps", 0.05))
-    rng = np.random.default_rng(0)
+    return q_network_act_fn(q_net, epsilon)
+
+
+def q_network_act_fn(q_net: QNetwork, epsilon: float = 0.0, seed: int = 0) -> ActFn:
+    """``actions (N,) = act_fn(observations (N, *obs_shape))``: epsilon-greedy on ``q_net``
+    (greedy, ``argmax_a Q(s, a)``, at the default ``epsilon = 0``), its draws seeded by
+    ``seed``; observations are cast to the network's input dtype."""
+    rng = np.random.default_rng(seed)
     dtype = np.uint8 if q_net.spec["kind"] == "conv" else np.float32
 
     def act(obs: np.ndarray) -> np.ndarray:
