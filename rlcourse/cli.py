@@ -138,8 +138,11 @@ def _reproduce(args: argparse.Namespace) -> int:
         results = run_reproduction(args.id, quick=args.quick or is_quick(), out_dir=args.out)
     except KeyError as error:
         raise UsageError(error.args[0]) from None
+    table = REPRODUCTIONS[args.id].format(results)
     if args.json:
         print(json.dumps(results))
+    elif table is not None:
+        print(table, end="")
     else:
         print(json.dumps(results, indent=2))
     return 0

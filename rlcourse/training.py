@@ -363,3 +363,39 @@ class RunningMeanStd:
         normalizer.var = state["var"].double().numpy().copy()
         normalizer.count = float(state["count"])
         return normalizer
+
+
+class RewardScaler:
+    """Divide rewards by a running standard deviation of the discounted return (PPO's reward
+    normalisation, as Stable-Baselines3's ``VecNormalize`` and the "37 implementation details"
+    give it).
+
+    Each environment keeps ``G <- gamma G + r_t`` (reset to 0 after its episode ends); the
+    running variance of ``G`` over all environments and steps scales every reward:
+    ``r_t / sqrt(Var[G] + 1e-8)``, clipped to ``[-clip, clip]``. Only the learner sees scaled
+    rewards; episode returns are logged unscaled. Nothing of it is needed to act, so it is not
+    saved with the agent.
+    """
+
+    def __init__(self, num_envs: int, gamma: float, clip: float = 10.0) -> None:
+        self.gamma = float(gamma)
+        self.clip = float(clip)
+        self.returns = np.zeros(num_envs, dtype=np.float64)
+        self.statistics = RunningMeanStd(())
+
+    def scale(self, rewards: torch.Tensor, terminated: torch.Tensor, truncated: torch.Tensor,
+              valid: torch.Tensor) -> torch.Tensor:
+        """Update the statistics with a rollout's ``(T, N)`` rewards and return them scaled.
+
+        Rows where ``valid`` is False (a vector env's reset-only steps) are left out.
+        """
+        done = (terminated | truncated).numpy()
+        rows = rewards.numpy().astype(np.float64)
+        keep = valid.numpy()
+        for t in range(len(rows)):
+            self.returns = np.where(keep[t], self.returns * self.gamma + rows[t], self.returns)
+            if keep[t].any():
+                self.statistics.update(self.returns[keep[t]])
+            self.returns = np.where(keep[t] & done[t], 0.0, self.returns)
+        scaled = rows / np.sqrt(self.statistics.var + 1e-8)
+        return torch.as_tensor(np.clip(scaled, -self.clip, self.clip), dtype=torch.float32)

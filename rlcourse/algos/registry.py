@@ -50,6 +50,9 @@ ALGORITHMS: dict[str, Algorithm] = {
     "dqn": Algorithm("dqn", "rlcourse.algos.dqn", "DQNConfig"),
     "a2c": Algorithm("a2c", "rlcourse.algos.a2c", "A2CConfig"),
     "actor-critic": Algorithm("actor-critic", "rlcourse.algos.actor_critic", "ActorCriticConfig"),
+    "ppo": Algorithm("ppo", "rlcourse.algos.ppo", "PPOConfig"),
+    "ddpg": Algorithm("ddpg", "rlcourse.algos.ddpg", "DDPGConfig"),
+    "td3": Algorithm("td3", "rlcourse.algos.td3", "TD3Config"),
 }
 
 

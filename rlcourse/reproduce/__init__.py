@@ -21,10 +21,18 @@ class Reproduction:
     title: str
     module: str
     function: str
+    formatter: str | None = None
+    """A function of the same module that renders the results as a table for people."""
 
     def runner(self) -> Callable[..., dict[str, Any]]:
         """The ``run(quick: bool, out_dir: Path | None) -> dict`` function."""
         return getattr(importlib.import_module(self.module), self.function)
+
+    def format(self, results: dict[str, Any]) -> str | None:
+        """The results as a table, or None where the reproduction has no formatter."""
+        if self.formatter is None:
+            return None
+        return getattr(importlib.import_module(self.module), self.formatter)(results)
 
 
 REPRODUCTIONS: dict[str, Reproduction] = {
@@ -39,6 +47,10 @@ REPRODUCTIONS: dict[str, Reproduction] = {
         Reproduction("sutton-barto-7.2",
                      "Sutton & Barto Figure 7.2: n-step TD on the 19-state random walk",
                      "rlcourse.reproduce.sutton_barto_7_2", "figure_7_2"),
+        # lesson 08
+        Reproduction("racetrack-table-iv",
+                     "Racetrack paper Table IV: test reward with 0, 3 and 8 other vehicles",
+                     "rlcourse.reproduce.racetrack", "table_iv", "format_table"),
     ]
 }
 

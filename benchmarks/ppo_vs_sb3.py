@@ -1,0 +1,156 @@
+"""Benchmark: our PPO against Stable-Baselines3's on CartPole-v1, whole process against whole
+process.
+
+    pip install -e ".[benchmark]"         # stable-baselines3 (keeps the pinned torch)
+    python benchmarks/ppo_vs_sb3.py [--seeds 0 1 2]
+
+The question is: how many seconds after a fresh Python process starts does an agent exist that
+scores >= 475 greedily over 100 test episodes? Each run is its own process (imports of torch,
+Gymnasium and the library count), on one torch thread; the two implementations alternate
+which goes first for each seed. Every 2,048 environment steps the network being trained is put
+to that test (100 episodes of ``rlcourse.evaluation.evaluate``, seed 12345) with the clock
+stopped; the first network that passes ends the run.
+
+* ours: ``DEFAULTS["CartPole-v1"]`` of ``rlcourse.algos.ppo`` (its own 20-episode greedy
+  evaluations, which keep the best network and stop it at 500, count in its time);
+* SB3: RL Zoo's tuned CartPole-v1 PPO (hyperparams/ppo.yml: 8 envs, n_steps 32, batch 256,
+  20 epochs, gae_lambda 0.8, gamma 0.98, ent_coef 0, learning rate and clip range linear from
+  1e-3 and 0.2, 1e5 steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+LAUNCH_ENV = "PPO_BENCHMARK_LAUNCH"
+THRESHOLD = 475.0
+TEST_EPISODES, TEST_SEED, TEST_EVERY = 100, 12345, 2_048
+ZOO_STEPS = 100_000
+
+
+def ours(seed: int, watch) -> dict[str, float]:
+    """rlcourse's PPO with its tuned defaults, stopped at the first passing test."""
+    import gymnasium as gym
+
+    from rlcourse.algos.ppo import DEFAULTS, PPOConfig, ppo_update, train
+    from rlcourse.evaluation import policy_act_fn
+
+    config = PPOConfig(**{**DEFAULTS["CartPole-v1"], "seed": seed})
+    env = gym.make("CartPole-v1")
+    models = []
+
+    def update(model, optimizer, rollout, config):  # only to reach the model being trained
+        if not models:
+            models.append(model)
+        return ppo_update(model, optimizer, rollout, config)
+
+    def test(steps: int, log: object) -> bool:
+        act = policy_act_fn(models[0], env.observation_space, env.action_space, True)
+        return watch.maybe_test(steps, act)
+
+    result = train(config, progress=False, callback=test, update_fn=update)
+    end = result.evaluations[-1]["steps"] if result.evaluations else config.total_steps
+    watch.finish(end, policy_act_fn(result.model, env.observation_space, env.action_space,
+                                    True))
+    return watch.result(config.total_steps)
+
+
+def sb3(seed: int, watch) -> dict[str, float]:
+    """Stable-Baselines3's PPO with RL Zoo's CartPole settings, stopped likewise."""
+    import numpy as np
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+
+    def linear(initial: float):
+        return lambda remaining: remaining * initial
+
+    class Test(BaseCallback):
+        def _on_step(self) -> bool:
+            def act(obs: np.ndarray) -> np.ndarray:
+                return self.model.predict(obs, deterministic=True)[0]
+
+            return not watch.maybe_test(self.num_timesteps, act)
+
+    model = PPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=8, seed=seed), n_steps=32,
+                batch_size=256, n_epochs=20, gae_lambda=0.8, gamma=0.98, ent_coef=0.0,
+                learning_rate=linear(1e-3), clip_range=linear(0.2), seed=seed, device="cpu",
+                verbose=0)
+    model.learn(total_timesteps=ZOO_STEPS, callback=Test())
+    return watch.result(ZOO_STEPS)
+
+
+def child(name: str, seed: int) -> None:
+    """One run in this fresh process; prints its result as JSON."""
+    import torch
+
+    torch.set_num_threads(1)
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from time_to_solve import Stopwatch
+
+    watch = Stopwatch("CartPole-v1", THRESHOLD, TEST_EVERY, TEST_EPISODES, TEST_SEED)
+    # The clock started when the parent launched this process, imports included.
+    watch.start = time.perf_counter() - (time.time() - float(os.environ[LAUNCH_ENV]))
+    result = {"ours": ours, "sb3": sb3}[name](seed, watch)
+    print(json.dumps(result))
+
+
+def run_in_fresh_process(name: str, seed: int) -> dict[str, float]:
+    """Launch ``child(name, seed)`` and read its result."""
+    env = {**os.environ, LAUNCH_ENV: repr(time.time()), "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", name,
+                           "--seeds", str(seed)], env=env, capture_output=True, text=True,
+                          check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    """Run the benchmark and print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--child", choices=["ours", "sb3"], help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        child(args.child, args.seeds[0])
+        return
+
+    rows: dict[str, list[dict[str, float]]] = {"ours": [], "sb3": []}
+    for i, seed in enumerate(args.seeds):
+        order = ["ours", "sb3"]
+        for name in order if i % 2 == 0 else order[::-1]:
+            measured = run_in_fresh_process(name, seed)
+            rows[name].append(measured)
+            print(f"seed {seed} {name}: solved={measured['solved']} after "
+                  f"{measured['seconds']:.1f} s, {measured['steps']} steps", flush=True)
+
+    def median(name: str, key: str) -> float:
+        values = [r[key] for r in rows[name] if r["solved"]]
+        return statistics.median(values) if values else float("nan")
+
+    print()
+    print(f"PPO on CartPole-v1, seeds {', '.join(map(str, args.seeds))}: whole-process seconds "
+          f"and env steps until a network scores >= {THRESHOLD:.0f} greedily over "
+          f"{TEST_EPISODES} episodes (medians over the seeds that got there; tests every "
+          f"{TEST_EVERY:,} steps, clock stopped)")
+    print("| implementation | seconds to 475 | env steps to 475 | seeds solved |")
+    print("|---|---:|---:|---:|")
+    for name, label in (("ours", "rlcourse ppo (tuned DEFAULTS)"),
+                        ("sb3", "Stable-Baselines3 PPO (RL Zoo)")):
+        solved = sum(r["solved"] for r in rows[name])
+        print(f"| {label} | {median(name, 'seconds'):.1f} | {median(name, 'steps'):,.0f} | "
+              f"{solved}/{len(rows[name])} |")
+    ratios = [o["seconds"] / s["seconds"] for o, s in zip(rows["ours"], rows["sb3"], strict=True)
+              if o["solved"] and s["solved"]]
+    if ratios:
+        print(f"\ntime ratio ours / SB3 (median over seeds both solved): "
+              f"{statistics.median(ratios):.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,445 @@
+"""DDPG (Lillicrap et al. 2016) and TD3's three fixes (Fujimoto et al. 2018) as switches.
+
+A deterministic actor ``mu_theta(s)`` (tanh-scaled into the action bounds) and a critic
+``Q_w(s, a)`` learn off-policy from a replay memory of continuous actions:
+
+    critic:  y_j = r_j + gamma (1 - terminated_j) Q_w'(s_{j+1}, mu_theta'(s_{j+1})),
+             minimise  mean_j (Q_w(s_j, a_j) - y_j)^2;
+    actor:   maximise  mean_j Q_w(s_j, mu_theta(s_j))  (the deterministic policy gradient,
+             Silver et al. 2014: grad_theta J = E[grad_a Q_w(s, a)|_{a = mu(s)} grad_theta mu(s)]);
+    targets: theta' <- tau theta + (1 - tau) theta',  w' <- tau w + (1 - tau) w'  (Polyak).
+
+Only termination stops the bootstrap: BipedalWalker's fall (-100) terminates, its time limit
+truncates, and a truncated transition bootstraps from its final observation.
+
+TD3's fixes, each a switch of ``DDPGConfig`` so that they can be ablated one by one:
+
+* ``clipped_double_q``: two critics; the target takes the smaller, ``min_i Q_wi'(s', a')``,
+  which counters the overestimation that maximising a noisy critic causes;
+* ``policy_delay = d``: the actor and the targets move once every ``d`` critic updates, so the
+  actor climbs a critic that has had time to settle;
+* ``target_policy_noise = sigma``: the target action is smoothed,
+  ``a' = clip(mu_theta'(s') + clip(eps, -c, c), low, high)`` with ``eps ~ N(0, sigma^2)``, so
+  the critic cannot exploit a narrow peak of its own. ``sigma`` and ``c`` are fractions of half
+  the action range (TD3's 0.2 and 0.5 for actions in [-1, 1]).
+
+Exploration adds noise to ``mu_theta(s)`` before clipping to the bounds: Gaussian
+``N(0, (sigma (high - low) / 2)^2)`` or the Ornstein-Uhlenbeck process of the DDPG paper
+(``x <- x + theta (0 - x) + sigma N(0, 1)``, reset at each episode's start). The first
+``learning_starts`` steps act uniformly at random, as TD3's code does.
+
+One iteration, top to bottom:
+  1. act with exploration noise and store the transitions in the replay memory;
+  2. after ``learning_starts`` steps, every ``train_freq`` steps: ``gradient_steps`` times,
+     ``update(...)``: the critic step on a minibatch, and every ``policy_delay``-th time the
+     actor step and the Polyak averaging of the targets;
+  3. now and then, evaluate the deterministic policy and keep the best actor.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from rlcourse.algos.base import make_checkpoint, network_entry
+from rlcourse.envs.vector import make_vector_env
+from rlcourse.evaluation import ActFn, EvaluationResult, evaluate
+from rlcourse.networks import DeterministicActor, QCritic, observation_dim
+from rlcourse.progress import progress_bar
+from rlcourse.replay import ReplayBuffer, ReplaySample, valid_transitions
+from rlcourse.runs import EpisodeLog
+from rlcourse.seeding import seed_everything
+from rlcourse.threads import torch_threads
+from rlcourse.training import KeepBest, UpdateLog, VectorStepper, check_settings, soft_update
+
+
+@dataclass
+class DDPGConfig:
+    """Hyperparameters of DDPG, with TD3's switches off. Names follow Stable-Baselines3."""
+
+    env_id: str = "Pendulum-v1"
+    seed: int = 0
+    total_steps: int = 100_000
+    """Environment steps to train for, over all copies."""
+    num_envs: int = 1
+    buffer_size: int = 1_000_000
+    learning_starts: int = 10_000
+    """Steps of uniformly random actions before learning starts."""
+    batch_size: int = 256
+    gamma: float = 0.99
+    tau: float = 0.005
+    """Polyak coefficient of the target networks."""
+    actor_learning_rate: float = 1e-3
+    critic_learning_rate: float = 1e-3
+    train_freq: int = 1
+    """Environment steps between rounds of gradient steps."""
+    gradient_steps: int = 1
+    """Critic updates per round."""
+    exploration_noise: str = "gaussian"
+    """``gaussian`` or ``ornstein-uhlenbeck`` (the DDPG paper's)."""
+    exploration_sigma: float = 0.1
+    """Noise scale, as a fraction of half the action range."""
+    ou_theta: float = 0.15
+    """Mean reversion of the Ornstein-Uhlenbeck process (the DDPG paper's 0.15)."""
+    clipped_double_q: bool = False
+    """TD3: two critics, the target takes the smaller."""
+    policy_delay: int = 1
+    """TD3: critic updates per actor (and target) update (TD3: 2)."""
+    target_policy_noise: float = 0.0
+    """TD3: sigma of the target action's smoothing noise, a fraction of half the range
+    (TD3: 0.2; 0 = off)."""
+    target_noise_clip: float = 0.5
+    """TD3: the smoothing noise is clipped to this fraction of half the range."""
+    actor_hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
+    critic_hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
+    eval_interval: int = 0
+    """Every this many steps (and at the end), evaluate the deterministic policy and keep the
+    best actor; 0 = return the last one."""
+    eval_episodes: int = 10
+    eval_seed: int = 1_000_000
+    """Evaluation episode ``i`` is seeded ``eval_seed + i``, away from the test seeds."""
+    stop_return: float = math.inf
+    """Stop once an evaluation's mean reaches this (inf: never)."""
+    torch_threads: int = 1
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first setting that is out of range."""
+        check_settings(self, [
+            (self.total_steps > 0, "total_steps must be positive"),
+            (self.num_envs >= 1, "num_envs must be at least 1"),
+            (self.buffer_size >= self.batch_size, "buffer_size must be at least batch_size"),
+            (self.learning_starts >= 0, "learning_starts must be non-negative"),
+            (self.batch_size >= 1, "batch_size must be at least 1"),
+            (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
+            (0.0 < self.tau <= 1.0, "tau must lie in (0, 1]"),
+            (self.actor_learning_rate > 0, "actor_learning_rate must be positive"),
+            (self.critic_learning_rate > 0, "critic_learning_rate must be positive"),
+            (self.train_freq >= 1, "train_freq must be at least 1"),
+            (self.gradient_steps >= 1, "gradient_steps must be at least 1"),
+            (self.exploration_noise in ("gaussian", "ornstein-uhlenbeck"),
+             "exploration_noise must be 'gaussian' or 'ornstein-uhlenbeck'"),
+            (self.exploration_sigma >= 0, "exploration_sigma must be non-negative"),
+            (0.0 <= self.ou_theta <= 1.0, "ou_theta must lie in [0, 1]"),
+            (self.policy_delay >= 1, "policy_delay must be at least 1"),
+            (self.target_policy_noise >= 0, "target_policy_noise must be non-negative"),
+            (self.target_noise_clip >= 0, "target_noise_clip must be non-negative"),
+            (all(h > 0 for h in self.actor_hidden_sizes + self.critic_hidden_sizes),
+             "hidden sizes must be positive"),
+            (self.eval_interval >= 0, "eval_interval must be non-negative (0 = none)"),
+            (self.eval_episodes >= 1, "eval_episodes must be at least 1"),
+            (self.seed >= 0, "seed must be non-negative"),
+            (self.torch_threads >= 1, "torch_threads must be at least 1"),
+        ])
+
+
+ACTION_SPACES = ("box",)
+"""A deterministic actor needs continuous (``Box``) actions."""
+
+# Tuned defaults per environment (see the command in each shipped run's config.json).
+DEFAULTS: dict[str, dict] = {
+    "Pendulum-v1": {"total_steps": 20_000, "learning_starts": 1_000, "buffer_size": 200_000,
+                    "actor_hidden_sizes": [400, 300], "critic_hidden_sizes": [400, 300],
+                    "eval_interval": 2_000, "eval_episodes": 10},
+    "LunarLanderContinuous-v3": {"total_steps": 300_000, "learning_starts": 10_000,
+                                 "actor_hidden_sizes": [400, 300],
+                                 "critic_hidden_sizes": [400, 300], "eval_interval": 10_000,
+                                 "eval_episodes": 20},
+}
+
+
+# --- the networks and one update ---------------------------------------------------------------
+
+
+class Learner(nn.Module):
+    """The actor, its critics (one, or two with clipped double-Q) and their target copies."""
+
+    def __init__(self, obs_dim: int, action_low: np.ndarray, action_high: np.ndarray,
+                 config: DDPGConfig) -> None:
+        super().__init__()
+        self.actor = DeterministicActor(obs_dim, action_low.tolist(), action_high.tolist(),
+                                        config.actor_hidden_sizes)
+        act_dim = len(action_low)
+        self.critics = nn.ModuleList(
+            QCritic(obs_dim, act_dim, config.critic_hidden_sizes)
+            for _ in range(2 if config.clipped_double_q else 1))
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_targets = copy.deepcopy(self.critics).requires_grad_(False)
+
+    @property
+    def half_range(self) -> torch.Tensor:
+        """``(high - low) / 2``, shape ``(act_dim,)``."""
+        return (self.actor.high - self.actor.low) / 2
+
+
+def critic_target(sample: ReplaySample, learner: Learner, config: DDPGConfig) -> torch.Tensor:
+    """``y = r + gamma (1 - terminated) min_i Q_wi'(s', a')`` with ``a' = mu_theta'(s')``,
+    smoothed and clipped to the bounds when ``target_policy_noise > 0``; shape ``(B,)``.
+
+    Called without gradients.
+    """
+    next_actions = learner.actor_target(sample.next_obs)
+    if config.target_policy_noise > 0:
+        scale = learner.half_range
+        noise = (torch.randn_like(next_actions) * config.target_policy_noise * scale)
+        noise = torch.max(torch.min(noise, config.target_noise_clip * scale),
+                          -config.target_noise_clip * scale)
+        next_actions = torch.max(torch.min(next_actions + noise, learner.actor.high),
+                                 learner.actor.low)
+    next_q = torch.stack([critic(sample.next_obs, next_actions)
+                          for critic in learner.critic_targets]).min(dim=0).values
+    return sample.rewards + config.gamma * (1.0 - sample.terminated) * next_q
+
+
+def actor_loss(learner: Learner, obs: torch.Tensor) -> torch.Tensor:
+    """``-mean Q_w1(s, mu_theta(s))``: its gradient is the deterministic policy gradient. Only
+    the actor's optimiser steps on it, so the critic does not move with it."""
+    return -learner.critics[0](obs, learner.actor(obs)).mean()
+
+
+UpdateFn = Callable[[ReplaySample, Learner, torch.optim.Optimizer, torch.optim.Optimizer,
+                     "DDPGConfig", bool], dict[str, float]]
+"""``metrics = update_fn(sample, learner, actor_optimizer, critic_optimizer, config,
+update_actor)``: one update (the signature of ``ddpg_update``)."""
+
+
+def ddpg_update(sample: ReplaySample, learner: Learner, actor_optimizer: torch.optim.Optimizer,
+                critic_optimizer: torch.optim.Optimizer, config: DDPGConfig,
+                update_actor: bool) -> dict[str, float]:
+    """One critic step; with ``update_actor``, also one actor step and the Polyak averaging of
+    every target network.
+
+    Returns:
+        ``critic_loss`` and ``q`` (the mean of ``Q_w1(s, a)`` over the minibatch), and, when the
+        actor moved, ``actor_loss``.
+    """
+    with torch.no_grad():
+        targets = critic_target(sample, learner, config)
+    q_values = [critic(sample.obs, sample.actions) for critic in learner.critics]
+    critic_loss = sum(nn.functional.mse_loss(q, targets) for q in q_values)
+    critic_optimizer.zero_grad(set_to_none=True)
+    critic_loss.backward()
+    critic_optimizer.step()
+    metrics = {"critic_loss": critic_loss.item(), "q": q_values[0].mean().item()}
+    if update_actor:
+        loss = actor_loss(learner, sample.obs)
+        actor_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        actor_optimizer.step()
+        soft_update(learner.actor_target, learner.actor, config.tau)
+        soft_update(learner.critic_targets, learner.critics, config.tau)
+        metrics["actor_loss"] = loss.item()
+    return metrics
+
+
+# --- exploration -------------------------------------------------------------------------------
+
+
+class ExplorationNoise:
+    """Gaussian or Ornstein-Uhlenbeck noise for ``N`` environments, in action units."""
+
+    def __init__(self, kind: str, sigma: float, theta: float, half_range: np.ndarray,
+                 num_envs: int, rng: np.random.Generator) -> None:
+        self.kind, self.theta, self.rng = kind, theta, rng
+        self.scale = sigma * half_range
+        self.state = np.zeros((num_envs, len(half_range)))
+
+    def sample(self, starting: np.ndarray) -> np.ndarray:
+        """Noise ``(N, act_dim)``; the OU process restarts at 0 where ``starting`` is True."""
+        white = self.rng.standard_normal(self.state.shape)
+        if self.kind == "gaussian":
+            return white * self.scale
+        self.state[starting] = 0.0
+        self.state += -self.theta * self.state + white * self.scale
+        return self.state.copy()
+
+
+# --- training --------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainResult:
+    """What training returns: the actor (and critics), their logs and settings."""
+
+    learner: Learner
+    log: EpisodeLog
+    config: DDPGConfig
+    wall_s: float
+    updates: UpdateLog
+    gradient_steps: int
+    """Critic updates made (actor updates: one every ``policy_delay``)."""
+    evaluations: list[dict[str, float]] = field(default_factory=list)
+    selected_step: int | None = None
+    algo: str = "ddpg"
+
+    @property
+    def actor(self) -> DeterministicActor:
+        """The deterministic policy ``mu_theta``."""
+        return self.learner.actor
+
+    def checkpoint(self) -> dict:
+        """A ``weights_only``-safe checkpoint dict (see ``rlcourse.algos.base``)."""
+        return actor_checkpoint(self.learner, self.learner.actor.state_dict(), self.config,
+                                self.selected_step, self.algo)
+
+
+def actor_spec(learner: Learner, config: DDPGConfig) -> dict[str, Any]:
+    """What rebuilds the actor: its input size, bounds and hidden sizes."""
+    return {"obs_dim": learner.critics[0].obs_dim, "action_low": learner.actor.low.tolist(),
+            "action_high": learner.actor.high.tolist(),
+            "hidden_sizes": list(config.actor_hidden_sizes)}
+
+
+def actor_checkpoint(learner: Learner, actor_state: dict[str, torch.Tensor], config: DDPGConfig,
+                     selected_step: int | None, algo: str) -> dict:
+    """The checkpoint of a deterministic actor (DDPG's or TD3's)."""
+    return make_checkpoint(algo, asdict(config),
+                           {"actor": (actor_spec(learner, config), actor_state)}, selected_step)
+
+
+def deterministic_act_fn(actor: DeterministicActor) -> ActFn:
+    """``actions = act_fn(observations)``: ``mu_theta(s)``, always inside the bounds."""
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return actor(torch.as_tensor(np.asarray(obs), dtype=torch.float32)).numpy()
+
+    return act
+
+
+def deterministic_evaluation(actor: DeterministicActor, config: DDPGConfig) -> EvaluationResult:
+    """``config.eval_episodes`` episodes of ``mu_theta(s)``, seeded from ``eval_seed``."""
+    return evaluate(deterministic_act_fn(actor), config.env_id, config.eval_episodes,
+                    config.eval_seed)
+
+
+def train(config: DDPGConfig, progress: bool | None = None,
+          callback: Callable[[int, EpisodeLog], bool] | None = None,
+          on_best: Callable[[int, dict], None] | None = None,
+          update_fn: UpdateFn | None = None, algo: str = "ddpg") -> TrainResult:
+    """Train a deterministic actor with DDPG (TD3 with its switches on: ``rlcourse.algos.td3``).
+
+    Args:
+        config: hyperparameters (validated first).
+        progress: show a progress bar (None: only in notebooks and terminals).
+        callback: called whenever episodes finish with ``(steps, log)``; return True to stop.
+        on_best: called with ``(steps, checkpoint)`` at every new best evaluation.
+        update_fn: replaces ``ddpg_update`` (a student's update step); see ``UpdateFn``.
+        algo: the name written into the checkpoint (``ddpg`` or ``td3``).
+    """
+    config.validate()
+    update = update_fn or ddpg_update
+    with torch_threads(config.torch_threads):
+        seed_everything(config.seed)
+        rng = np.random.default_rng(config.seed)
+        envs = make_vector_env(config.env_id, config.num_envs)
+        action_space = envs.single_action_space
+        if not (isinstance(action_space, gym.spaces.Box) and len(action_space.shape) == 1):
+            envs.close()
+            raise ValueError(f"{algo} needs a 1-D Box action space, got {action_space}")
+        low, high = action_space.low.astype(np.float32), action_space.high.astype(np.float32)
+        obs_dim = observation_dim(envs.single_observation_space)
+        learner = Learner(obs_dim, low, high, config)
+        actor_optimizer = torch.optim.Adam(learner.actor.parameters(),
+                                           lr=config.actor_learning_rate)
+        critic_optimizer = torch.optim.Adam(learner.critics.parameters(),
+                                            lr=config.critic_learning_rate)
+        replay = ReplayBuffer(config.buffer_size, (obs_dim,), np.float32,
+                              int(rng.integers(2**31)), action_shape=(len(low),),
+                              action_dtype=np.float32)
+        noise = ExplorationNoise(config.exploration_noise, config.exploration_sigma,
+                                 config.ou_theta, (high - low) / 2, config.num_envs, rng)
+        stepper = VectorStepper(envs, config.seed, obs_dtype=np.float32)
+        keep_best = KeepBest(
+            config.eval_interval, config.total_steps,
+            evaluate=lambda: deterministic_evaluation(learner.actor, config),
+            state=learner.actor.state_dict,
+            on_best=None if on_best is None else (
+                lambda steps, state: on_best(steps, actor_checkpoint(learner, state, config,
+                                                                     steps, algo))),
+            stop_return=config.stop_return)
+        updates = UpdateLog(every=100)
+        critic_updates = steps_since_round = 0
+        starting = np.ones(config.num_envs, dtype=bool)
+
+        bar = progress_bar(config.total_steps, f"{algo} {config.env_id}", progress)
+        try:
+            while stepper.steps < config.total_steps:
+                # 1. Act: uniformly at first, then mu(s) plus exploration noise, in the bounds.
+                obs = stepper.obs.reshape(config.num_envs, -1)
+                if stepper.steps < config.learning_starts:
+                    actions = rng.uniform(low, high, size=(config.num_envs, len(low)))
+                else:
+                    with torch.no_grad():
+                        actions = learner.actor(torch.from_numpy(obs)).numpy()
+                    actions = np.clip(actions + noise.sample(starting), low, high)
+                step = stepper.step(actions.astype(np.float32))
+                if step.valid.any():
+                    transitions = valid_transitions(step)
+                    count = len(transitions)  # the memory holds flat observations
+                    replay.add(replace(transitions, obs=transitions.obs.reshape(count, -1),
+                                       next_obs=transitions.next_obs.reshape(count, -1)))
+                starting = ~step.valid | step.ended  # an env that just reset starts anew
+                new_steps = int(step.valid.sum())
+                steps_since_round += new_steps
+
+                # 2. Learn: critic every time, actor and targets every policy_delay-th time.
+                if stepper.steps >= max(config.learning_starts, config.batch_size):
+                    while steps_since_round >= config.train_freq:
+                        steps_since_round -= config.train_freq
+                        for _ in range(config.gradient_steps):
+                            critic_updates += 1
+                            metrics = update(replay.sample(config.batch_size), learner,
+                                             actor_optimizer, critic_optimizer, config,
+                                             critic_updates % config.policy_delay == 0)
+                            updates.add(stepper.steps, metrics)
+                else:
+                    steps_since_round = 0
+
+                # 3. Report, and now and then evaluate the deterministic policy.
+                bar.update(min(new_steps, max(config.total_steps - bar.n, 0)))
+                if step.ended.any():
+                    bar.set_postfix(mean_return=f"{stepper.log.recent_mean():.1f}")
+                if keep_best.maybe_evaluate(stepper.steps):
+                    bar.set_postfix(greedy=f"{keep_best.evaluations[-1]['mean']:.1f}",
+                                    best=f"{keep_best.best_mean:.1f}")
+                asked_to_stop = (step.ended.any() and callback is not None
+                                 and callback(stepper.steps, stepper.log))
+                if asked_to_stop or keep_best.should_stop:
+                    break
+            best_state = keep_best.finish(stepper.steps)
+        finally:
+            bar.close()
+            stepper.close()
+        if best_state is not None:
+            learner.actor.load_state_dict(best_state)
+        return TrainResult(learner, stepper.log, config, time.perf_counter() - stepper.start,
+                           updates, critic_updates, keep_best.evaluations, keep_best.best_step,
+                           algo)
+
+
+# --- rebuilding a trained agent --------------------------------------------------------------
+
+
+def actor_from_checkpoint(checkpoint: dict[str, Any], algo: str = "ddpg") -> DeterministicActor:
+    """The actor saved by ``TrainResult.checkpoint()``, in eval mode."""
+    spec, state = network_entry(checkpoint, "actor", algo)
+    actor = DeterministicActor(spec["obs_dim"], spec["action_low"], spec["action_high"],
+                               spec["hidden_sizes"])
+    actor.load_state_dict(state)
+    return actor.eval()
+
+
+def act_fn_from_checkpoint(checkpoint: dict[str, Any], env_id: str,
+                           deterministic: bool = True) -> ActFn:
+    """The trained policy as ``actions = act_fn(observations)``. A deterministic policy has
+    nothing to sample, so ``deterministic=False`` acts the same."""
+    return deterministic_act_fn(actor_from_checkpoint(checkpoint, checkpoint.get("algo", "ddpg")))

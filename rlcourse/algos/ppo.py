@@ -1,0 +1,444 @@
+"""PPO: proximal policy optimisation with the clipped surrogate (Schulman et al. 2017), over a
+vector env, with GAE(lambda) (Schulman et al. 2016).
+
+A rollout of ``n_steps`` steps of ``N`` environments is collected with the current policy
+``pi_old``; then ``n_epochs`` passes of shuffled minibatches of ``batch_size`` transitions
+minimise
+
+    L(theta, w) = -E[min(rho_t A_t, clip(rho_t, 1 - eps, 1 + eps) A_t)]        (clipped surrogate)
+                  + c_v E[(V_w(s_t) - R_t)^2]                                  (value, optionally
+                                                                                clipped)
+                  - c_H E[H[pi_theta(.|s_t)]]                                  (entropy bonus)
+
+where ``rho_t = pi_theta(a_t|s_t) / pi_old(a_t|s_t)`` is the importance ratio, ``A_t`` the GAE
+advantage under ``pi_old`` and ``R_t = A_t + V_old(s_t)`` the value target. The clip removes
+the incentive to move ``rho`` beyond ``[1 - eps, 1 + eps]`` in the direction the advantage
+favours, so several epochs over one rollout cannot push the policy far from the one that
+collected it (the cheap stand-in for TRPO's KL constraint). With ``target_kl`` the epochs stop
+early once the approximate KL divergence ``E[(rho - 1) - log rho]`` exceeds ``1.5 target_kl``.
+
+At the end of an episode the bootstrap uses its final observation: ``V(s_final)`` when a time
+limit truncated it, 0 when it terminated (``rlcourse.advantages``).
+
+One iteration, top to bottom:
+  1. roll out ``n_steps`` steps of ``num_envs`` environments (lesson 05's ``collect_rollout``);
+  2. optionally scale the rewards by a running return's standard deviation;
+  3. ``ppo_update(model, optimizer, rollout, config)``: the old log-probabilities and values,
+     GAE, then the epochs of minibatches above;
+  4. now and then, evaluate the greedy policy and keep the best network (``eval_interval``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from rlcourse.advantages import generalized_advantages
+from rlcourse.algos.a2c import (
+    Rollout,
+    a2c_checkpoint,
+    actor_critic_from_checkpoint,
+    collect_rollout,
+    greedy_evaluation,
+)
+from rlcourse.algos.a2c import act_fn_from_checkpoint as _actor_critic_act_fn_from_checkpoint
+from rlcourse.envs.vector import make_vector_env
+from rlcourse.evaluation import ActFn
+from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
+from rlcourse.progress import progress_bar
+from rlcourse.runs import EpisodeLog
+from rlcourse.seeding import seed_everything
+from rlcourse.threads import torch_threads
+from rlcourse.training import (
+    KeepBest,
+    RewardScaler,
+    RunningMeanStd,
+    UpdateLog,
+    VectorStepper,
+    annealed,
+    check_settings,
+    explained_variance,
+    set_learning_rate,
+)
+
+__all__ = ["PPOConfig", "DEFAULTS", "ACTION_SPACES", "clipped_surrogate_loss",
+           "clipped_value_loss", "ppo_update", "train", "act_fn_from_checkpoint",
+           "actor_critic_from_checkpoint"]
+
+
+@dataclass
+class PPOConfig:
+    """Hyperparameters of PPO. Names follow Stable-Baselines3 (the paper's in the notes)."""
+
+    env_id: str = "CartPole-v1"
+    seed: int = 0
+    total_steps: int = 1_000_000
+    """Environment steps to train for, over all copies."""
+    num_envs: int = 8
+    """N, environments stepped in lockstep (the paper's parallel actors)."""
+    n_steps: int = 128
+    """T, steps of each environment per rollout (the paper's horizon)."""
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    learning_rate: float = 3e-4
+    """Adam's step size (the paper's 3e-4 for MuJoCo)."""
+    n_epochs: int = 10
+    """K, passes over each rollout."""
+    batch_size: int = 64
+    """Minibatch size (transitions per gradient step)."""
+    clip_range: float = 0.2
+    """epsilon of the clipped surrogate."""
+    clip_range_vf: float = 0.0
+    """Clip the value's change from its old estimate to this (0 = no value clipping)."""
+    ent_coef: float = 0.0
+    """c_H, the weight of the entropy bonus."""
+    vf_coef: float = 0.5
+    """c_v, the weight of the value loss."""
+    max_grad_norm: float = 0.5
+    """Clip the gradient's norm to this value (0 = no clipping)."""
+    target_kl: float = 0.0
+    """Stop a rollout's epochs once the approximate KL exceeds 1.5 x this (0 = never)."""
+    normalize_advantage: bool = True
+    """Standardise the advantages of each minibatch."""
+    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    """The policy's MLP (and the shared trunk, with ``shared_trunk``)."""
+    value_hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    """The critic's MLP when the trunks are separate."""
+    activation: str = "tanh"
+    shared_trunk: bool = False
+    orthogonal_init: bool = True
+    """Orthogonal weights (gain sqrt 2, 0.01 for the policy's output, 1 for the value's);
+    False: PyTorch's default initialisation (for the lesson's ablation)."""
+    init_log_std: float = 0.0
+    """Initial log standard deviation of a Gaussian policy (continuous actions)."""
+    normalize_observations: bool = False
+    """Standardise observations with running statistics (saved with the agent)."""
+    normalize_rewards: bool = False
+    """Scale rewards by a running standard deviation of the discounted return."""
+    anneal_lr: bool = False
+    """Decay the learning rate linearly to 0 over ``total_steps``."""
+    eval_interval: int = 0
+    """Every this many steps (and at the end), evaluate the greedy policy and keep the best
+    network; 0 = return the last one."""
+    eval_episodes: int = 10
+    eval_seed: int = 1_000_000
+    """Evaluation episode ``i`` is seeded ``eval_seed + i``, away from the test seeds."""
+    stop_return: float = math.inf
+    """Stop once a greedy evaluation's mean reaches this (inf: never)."""
+    torch_threads: int = 1
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first setting that is out of range."""
+        check_settings(self, [
+            (self.total_steps > 0, "total_steps must be positive"),
+            (self.num_envs >= 1, "num_envs must be at least 1"),
+            (self.n_steps >= 1, "n_steps must be at least 1"),
+            (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
+            (0.0 <= self.gae_lambda <= 1.0, "gae_lambda must lie in [0, 1]"),
+            (self.learning_rate > 0, "learning_rate must be positive"),
+            (self.n_epochs >= 1, "n_epochs must be at least 1"),
+            (self.batch_size >= 2, "batch_size must be at least 2"),
+            (self.clip_range > 0, "clip_range must be positive"),
+            (self.clip_range_vf >= 0, "clip_range_vf must be non-negative (0 = no clipping)"),
+            (self.ent_coef >= 0, "ent_coef must be non-negative"),
+            (self.vf_coef >= 0, "vf_coef must be non-negative"),
+            (self.max_grad_norm >= 0, "max_grad_norm must be non-negative"),
+            (self.target_kl >= 0, "target_kl must be non-negative (0 = no early stop)"),
+            (self.activation in ("tanh", "relu"), "activation must be 'tanh' or 'relu'"),
+            (all(h > 0 for h in self.hidden_sizes + self.value_hidden_sizes),
+             "hidden sizes must be positive"),
+            (not self.shared_trunk or len(self.hidden_sizes) >= 1,
+             "a shared trunk needs at least one hidden layer"),
+            (self.eval_interval >= 0, "eval_interval must be non-negative (0 = none)"),
+            (self.eval_episodes >= 1, "eval_episodes must be at least 1"),
+            (self.seed >= 0, "seed must be non-negative"),
+            (self.torch_threads >= 1, "torch_threads must be at least 1"),
+        ])
+
+
+ACTION_SPACES = ("discrete", "box")
+"""A categorical policy for ``Discrete`` actions, a Gaussian one (state-independent log-std)
+for a 1-D ``Box``."""
+
+# Tuned defaults per environment, measured on a 2-core CPU (see benchmarks/ppo_vs_sb3.py and the
+# command in each shipped run's config.json); anything not listed keeps the default.
+DEFAULTS: dict[str, dict] = {
+    "CartPole-v1": {"total_steps": 100_000, "num_envs": 8, "n_steps": 32, "batch_size": 256,
+                    "n_epochs": 20, "gamma": 0.98, "gae_lambda": 0.8, "learning_rate": 1e-3,
+                    "anneal_lr": True, "eval_interval": 5_000, "eval_episodes": 20,
+                    "stop_return": 500.0},
+    "LunarLander-v3": {"total_steps": 1_000_000, "num_envs": 16, "n_steps": 1024,
+                       "batch_size": 64, "n_epochs": 4, "gamma": 0.999, "gae_lambda": 0.98,
+                       "ent_coef": 0.01, "eval_interval": 50_000, "eval_episodes": 30},
+    "LunarLanderContinuous-v3": {"total_steps": 1_000_000, "num_envs": 16, "n_steps": 1024,
+                                 "batch_size": 64, "n_epochs": 4, "gamma": 0.999,
+                                 "gae_lambda": 0.98, "ent_coef": 0.01,
+                                 "eval_interval": 50_000, "eval_episodes": 30},
+}
+
+
+# --- the losses and one update -----------------------------------------------------------------
+
+
+def clipped_surrogate_loss(log_probs: torch.Tensor, old_log_probs: torch.Tensor,
+                           advantages: torch.Tensor, clip_range: float) -> torch.Tensor:
+    """``-mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A))`` with ``rho = exp(log_probs -
+    old_log_probs)``.
+
+    Args:
+        log_probs: ``(B,)`` log pi_theta(a|s), attached to the graph.
+        old_log_probs: ``(B,)`` log pi_old(a|s) from the rollout (constants).
+        advantages: ``(B,)`` advantages (constants).
+        clip_range: epsilon.
+    """
+    ratio = torch.exp(log_probs - old_log_probs.detach())
+    advantages = advantages.detach()
+    unclipped = ratio * advantages
+    clipped = torch.clamp(ratio, 1.0 - clip_range, 1.0 + clip_range) * advantages
+    return -torch.min(unclipped, clipped).mean()
+
+
+def clipped_value_loss(values: torch.Tensor, old_values: torch.Tensor, returns: torch.Tensor,
+                       clip_range_vf: float) -> torch.Tensor:
+    """``mean((V - R)^2)``, or with ``clip_range_vf > 0`` the pessimistic clipped form
+
+        mean(max((V - R)^2, (V_old + clip(V - V_old, -eps_v, eps_v) - R)^2)),
+
+    which, like the policy's clip, removes the gain from moving ``V`` far from ``V_old``.
+
+    Args:
+        values: ``(B,)`` V_w(s), attached to the graph.
+        old_values, returns: ``(B,)`` V_old(s) and the targets R (constants).
+    """
+    returns = returns.detach()
+    squared = (values - returns) ** 2
+    if clip_range_vf <= 0:
+        return squared.mean()
+    old_values = old_values.detach()
+    clipped_values = old_values + torch.clamp(values - old_values, -clip_range_vf, clip_range_vf)
+    return torch.max(squared, (clipped_values - returns) ** 2).mean()
+
+
+UpdateFn = Callable[[ActorCritic, torch.optim.Optimizer, Rollout, "PPOConfig"],
+                    dict[str, float]]
+"""``metrics = update_fn(model, optimizer, rollout, config)``: one PPO update (the signature
+of ``ppo_update`` and of ``train``'s ``update_fn``)."""
+
+
+def ppo_update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout,
+               config: PPOConfig) -> dict[str, float]:
+    """One PPO update on a rollout: ``n_epochs`` passes of shuffled minibatches.
+
+    Returns:
+        the last epoch's means of ``policy_loss``, ``value_loss``, ``entropy``,
+        ``approx_kl`` (``E[(rho - 1) - log rho]``, Schulman's low-variance estimator),
+        ``clip_fraction`` (share of ``|rho - 1| > eps``) and ``grad_norm`` (before clipping),
+        plus ``explained_variance`` of the old values and ``epochs`` (fewer than ``n_epochs``
+        when ``target_kl`` stopped the update early).
+    """
+    steps, envs = rollout.rewards.shape
+    flat_obs = rollout.obs.reshape((steps + 1) * envs, -1)
+    actions = rollout.actions.reshape(steps * envs, *rollout.actions.shape[2:])
+    with torch.no_grad():  # pi_old and V_old: the networks that collected the rollout
+        distribution, old_values = model(flat_obs[: steps * envs])
+        old_log_probs = distribution.log_prob(actions)
+        values = torch.cat([old_values, model.value(flat_obs[steps * envs:])])
+    values = values.reshape(steps + 1, envs)
+    advantages = generalized_advantages(rollout.rewards, values, rollout.terminated,
+                                        rollout.truncated, config.gamma, config.gae_lambda,
+                                        rollout.valid)
+    returns = advantages + values[:-1]
+    valid = rollout.valid.reshape(-1)
+    batch_obs = flat_obs[: steps * envs][valid]
+    batch_actions, batch_old_log_probs = actions[valid], old_log_probs[valid]
+    batch_advantages = advantages.reshape(-1)[valid]
+    batch_returns, batch_old_values = returns.reshape(-1)[valid], values[:-1].reshape(-1)[valid]
+
+    size = len(batch_obs)
+    epochs_done = 0
+    for _ in range(config.n_epochs):
+        sums = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0,
+                "clip_fraction": 0.0, "grad_norm": 0.0}
+        minibatches = 0
+        order = torch.randperm(size)
+        for start in range(0, size, config.batch_size):
+            index = order[start:start + config.batch_size]
+            if len(index) < 2:
+                continue  # a single transition has no advantage spread to standardise
+            distribution, new_values = model(batch_obs[index])
+            log_probs = distribution.log_prob(batch_actions[index])
+            minibatch_advantages = batch_advantages[index]
+            if config.normalize_advantage:
+                minibatch_advantages = ((minibatch_advantages - minibatch_advantages.mean())
+                                        / (minibatch_advantages.std() + 1e-8))
+            policy_loss = clipped_surrogate_loss(log_probs, batch_old_log_probs[index],
+                                                 minibatch_advantages, config.clip_range)
+            value_loss = clipped_value_loss(new_values, batch_old_values[index],
+                                            batch_returns[index], config.clip_range_vf)
+            entropy = distribution.entropy().mean()
+            loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = float("nan")
+            if config.max_grad_norm > 0:
+                grad_norm = float(nn.utils.clip_grad_norm_(model.parameters(),
+                                                           config.max_grad_norm))
+            optimizer.step()
+            with torch.no_grad():
+                log_ratio = log_probs - batch_old_log_probs[index]
+                approx_kl = float(((log_ratio.exp() - 1) - log_ratio).mean())
+                clip_fraction = float(((log_ratio.exp() - 1).abs() > config.clip_range)
+                                      .float().mean())
+            for key, value in (("policy_loss", policy_loss.item()),
+                               ("value_loss", value_loss.item()), ("entropy", entropy.item()),
+                               ("approx_kl", approx_kl), ("clip_fraction", clip_fraction),
+                               ("grad_norm", grad_norm)):
+                sums[key] += value
+            minibatches += 1
+        epochs_done += 1
+        mean_kl = sums["approx_kl"] / max(minibatches, 1)
+        if config.target_kl > 0 and mean_kl > 1.5 * config.target_kl:
+            break
+    metrics = {key: value / max(minibatches, 1) for key, value in sums.items()}
+    metrics["explained_variance"] = explained_variance(batch_old_values, batch_returns)
+    metrics["epochs"] = float(epochs_done)
+    return metrics
+
+
+# --- training --------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainResult:
+    """What training returns: the actor-critic, its logs and its reproducible spec."""
+
+    model: ActorCritic
+    log: EpisodeLog
+    config: PPOConfig
+    spec: ActorCriticSpec
+    wall_s: float
+    updates: UpdateLog
+    evaluations: list[dict[str, float]] = field(default_factory=list)
+    selected_step: int | None = None
+    normalizer: RunningMeanStd | None = None
+    """With ``config.normalize_observations``: the statistics the kept network was used with."""
+
+    def checkpoint(self) -> dict:
+        """A ``weights_only``-safe checkpoint dict (see ``rlcourse.algos.base``)."""
+        return a2c_checkpoint(self.spec, self.model.state_dict(), self.config,
+                              self.selected_step, self.normalizer, algo="ppo")
+
+
+def default_initialisation(model: nn.Module) -> None:
+    """Re-initialise every linear layer with PyTorch's default (uniform, Kaiming-style) scheme,
+    undoing the orthogonal initialisation of ``rlcourse.networks.mlp``."""
+    for module in model.modules():
+        if isinstance(module, nn.Linear):
+            module.reset_parameters()
+
+
+def train(config: PPOConfig, progress: bool | None = None,
+          callback: Callable[[int, EpisodeLog], bool] | None = None,
+          on_best: Callable[[int, dict], None] | None = None,
+          update_fn: UpdateFn | None = None) -> TrainResult:
+    """Train an actor-critic with PPO.
+
+    Args:
+        config: hyperparameters (validated first).
+        progress: show a progress bar (None: only in notebooks and terminals).
+        callback: called after every update with ``(steps, log)``; return True to stop.
+        on_best: called with ``(steps, checkpoint)`` at every new best evaluation.
+        update_fn: replaces ``ppo_update`` (a student's update step); see ``UpdateFn``.
+    """
+    config.validate()
+    update = update_fn or ppo_update
+    with torch_threads(config.torch_threads):
+        seed_everything(config.seed)
+        envs = make_vector_env(config.env_id, config.num_envs)
+        observation_space, action_space = envs.single_observation_space, envs.single_action_space
+        spec = ActorCriticSpec(policy_spec_for(observation_space, action_space,
+                                               config.hidden_sizes, config.activation,
+                                               config.init_log_std),
+                               config.shared_trunk, list(config.value_hidden_sizes))
+        model = ActorCritic(spec)
+        if not config.orthogonal_init:
+            default_initialisation(model)
+        optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, eps=1e-5)
+        stepper = VectorStepper(envs, config.seed, obs_dtype=np.float32)
+        normalizer = (RunningMeanStd((spec.policy.obs_dim,))
+                      if config.normalize_observations else None)
+        reward_scaler = (RewardScaler(config.num_envs, config.gamma)
+                         if config.normalize_rewards else None)
+        kept_normalizer: list[RunningMeanStd | None] = [None]
+
+        def state() -> dict[str, Any]:  # the network, and the statistics it was used with
+            if normalizer is not None:
+                kept_normalizer[0] = RunningMeanStd.from_state_dict(normalizer.state_dict())
+            return model.state_dict()
+
+        keep_best = KeepBest(
+            config.eval_interval, config.total_steps,
+            evaluate=lambda: greedy_evaluation(model, config, observation_space, action_space,
+                                               normalizer),
+            state=state,
+            on_best=None if on_best is None else (
+                lambda steps, kept: on_best(steps, a2c_checkpoint(spec, kept, config, steps,
+                                                                  kept_normalizer[0], "ppo"))),
+            stop_return=config.stop_return)
+        updates = UpdateLog()
+
+        bar = progress_bar(config.total_steps, f"ppo {config.env_id}", progress)
+        try:
+            while stepper.steps < config.total_steps:
+                # 1. Roll out n_steps steps of every environment with pi_old.
+                before = stepper.steps
+                rollout = collect_rollout(stepper, model, config.n_steps, action_space,
+                                          normalizer)
+                # 2. The learner may see scaled rewards.
+                if reward_scaler is not None:
+                    rollout = Rollout(rollout.obs, rollout.actions,
+                                      reward_scaler.scale(rollout.rewards, rollout.terminated,
+                                                          rollout.truncated, rollout.valid),
+                                      rollout.terminated, rollout.truncated, rollout.valid)
+                # 3. Epochs of minibatches on it.
+                if config.anneal_lr:
+                    set_learning_rate(optimizer, annealed(config.learning_rate, before,
+                                                          config.total_steps))
+                metrics = update(model, optimizer, rollout, config)
+                updates.add(stepper.steps, metrics)
+                # 4. Report, and now and then evaluate the greedy policy.
+                bar.update(min(stepper.steps - before, max(config.total_steps - bar.n, 0)))
+                bar.set_postfix(mean_return=f"{stepper.log.recent_mean():.1f}")
+                if keep_best.maybe_evaluate(stepper.steps):
+                    bar.set_postfix(greedy=f"{keep_best.evaluations[-1]['mean']:.1f}",
+                                    best=f"{keep_best.best_mean:.1f}")
+                asked_to_stop = callback is not None and callback(stepper.steps, stepper.log)
+                if asked_to_stop or keep_best.should_stop:
+                    break
+            best_state = keep_best.finish(stepper.steps)
+        finally:
+            bar.close()
+            stepper.close()
+        if best_state is not None:
+            model.load_state_dict(best_state)
+            normalizer = kept_normalizer[0]
+        return TrainResult(model, stepper.log, config, spec,
+                           time.perf_counter() - stepper.start, updates,
+                           keep_best.evaluations, keep_best.best_step, normalizer)
+
+
+# --- rebuilding a trained agent --------------------------------------------------------------
+
+
+def act_fn_from_checkpoint(checkpoint: dict[str, Any], env_id: str,
+                           deterministic: bool = True) -> ActFn:
+    """The trained policy as ``actions = act_fn(observations)``: the most probable action (the
+    Gaussian's mean) by default, sampled with ``deterministic=False``."""
+    return _actor_critic_act_fn_from_checkpoint(checkpoint, env_id, deterministic, algo="ppo")
