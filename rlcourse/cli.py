@@ -27,6 +27,7 @@ def _train(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
     import rlcourse  # noqa: F401  (registers the course's environments)
+    from rlcourse.algos.base import TrainingFailed
     from rlcourse.algos.registry import (
         build_config,
         check_action_space,
@@ -45,6 +46,11 @@ def _train(args: argparse.Namespace) -> int:
             overrides["seed"] = args.seed
         if args.total_steps is not None:
             overrides["total_steps"] = args.total_steps
+        if args.workers is not None:
+            if "workers" not in {f.name for f in dataclasses.fields(algorithm.config_type())}:
+                raise ValueError(f"--workers applies to asynchronous algorithms (a3c), not "
+                                 f"{args.algo}")
+            overrides["workers"] = args.workers
         config = build_config(algorithm, args.env, overrides)
     except ValueError as error:
         raise UsageError(str(error)) from None
@@ -55,7 +61,13 @@ def _train(args: argparse.Namespace) -> int:
                              "quick": is_quick(), "config": dataclasses.asdict(config),
                              "command": shlex.join(["rlcourse", *args.argv])})
     hooks = {"on_best": run.save_best} if getattr(config, "eval_interval", 0) else {}
-    result = algorithm.train()(config, progress=None if args.progress else False, **hooks)
+    try:
+        result = algorithm.train()(config, progress=None if args.progress else False, **hooks)
+    except TrainingFailed as error:
+        kept = f"; the best network so far is in {out / 'model.pt'}" if (
+            out / "model.pt").exists() else ""
+        print(f"rlcourse train: error: {error}{kept}", file=sys.stderr)
+        return 1
     run.finish(result, f"{args.algo} on {args.env}")
     print(f"trained {args.algo} on {args.env} for {result.log.steps[-1] if result.log.steps else 0}"
           f" steps in {result.wall_s:.1f} s; mean return of the last 100 episodes "
@@ -158,6 +170,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--env", required=True, help="Gymnasium id, e.g. CartPole-v1")
     train.add_argument("--seed", type=int)
     train.add_argument("--total-steps", type=int)
+    train.add_argument("--workers", type=int,
+                       help="worker processes of an asynchronous algorithm (a3c; default: one "
+                       "per core)")
     train.add_argument("--out", help="run directory (default runs/ALGO-ENV-seedN)")
     train.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override a hyperparameter (repeatable)")

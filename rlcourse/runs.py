@@ -32,13 +32,19 @@ class EpisodeLog:
     returns: list[float] = field(default_factory=list)
     lengths: list[int] = field(default_factory=list)
     wall_s: list[float] = field(default_factory=list)
+    workers: list[int] = field(default_factory=list)
+    """The worker that played each episode (A3C); empty for single-process trainers."""
 
-    def add(self, step: int, episode_return: float, length: int, wall_s: float) -> None:
-        """Record one finished episode (``step`` = environment steps taken so far in total)."""
+    def add(self, step: int, episode_return: float, length: int, wall_s: float,
+            worker: int | None = None) -> None:
+        """Record one finished episode (``step`` = environment steps taken so far in total;
+        ``worker``: the process that played it, for asynchronous trainers)."""
         self.steps.append(int(step))
         self.returns.append(float(episode_return))
         self.lengths.append(int(length))
         self.wall_s.append(float(wall_s))
+        if worker is not None:
+            self.workers.append(int(worker))
 
     def __len__(self) -> int:
         return len(self.returns)
@@ -49,14 +55,17 @@ class EpisodeLog:
         return sum(recent) / len(recent) if recent else float("nan")
 
     def to_csv(self) -> str:
-        """The log as CSV text with the columns ``step,episode,return,length,wall_s``."""
+        """The log as CSV text with the columns ``step,episode,return,length,wall_s`` (and
+        ``worker`` where the episodes were played by several workers)."""
         buffer = io.StringIO()
         writer = csv.writer(buffer, lineterminator="\n")
-        writer.writerow(METRIC_COLUMNS)
+        with_workers = len(self.workers) == len(self.returns) and bool(self.workers)
+        writer.writerow(METRIC_COLUMNS + (("worker",) if with_workers else ()))
         for i, (s, r, n, w) in enumerate(
             zip(self.steps, self.returns, self.lengths, self.wall_s, strict=True)
         ):
-            writer.writerow([s, i + 1, f"{r:.6g}", n, f"{w:.3f}"])
+            row = [s, i + 1, f"{r:.6g}", n, f"{w:.3f}"]
+            writer.writerow(row + [self.workers[i]] if with_workers else row)
         return buffer.getvalue()
 
 

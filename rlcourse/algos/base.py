@@ -30,6 +30,11 @@ from rlcourse.training import UpdateLog
 ActionSpaceKind = str  # "discrete" or "box"
 
 
+class TrainingFailed(RuntimeError):
+    """Training stopped on an error that is not the user's input (a worker process raised or
+    was killed, say). What was saved before it (the best network so far) is kept."""
+
+
 @runtime_checkable
 class TrainResult(Protocol):
     """What ``train`` returns."""

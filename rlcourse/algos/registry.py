@@ -51,6 +51,7 @@ ALGORITHMS: dict[str, Algorithm] = {
     "a2c": Algorithm("a2c", "rlcourse.algos.a2c", "A2CConfig"),
     "actor-critic": Algorithm("actor-critic", "rlcourse.algos.actor_critic", "ActorCriticConfig"),
     "ppo": Algorithm("ppo", "rlcourse.algos.ppo", "PPOConfig"),
+    "a3c": Algorithm("a3c", "rlcourse.algos.a3c", "A3CConfig"),
     "ddpg": Algorithm("ddpg", "rlcourse.algos.ddpg", "DDPGConfig"),
     "td3": Algorithm("td3", "rlcourse.algos.td3", "TD3Config"),
 }

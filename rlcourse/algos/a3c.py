@@ -1,0 +1,474 @@
+"""A3C: asynchronous advantage actor-critic (Mnih et al. 2016, "Asynchronous Methods for Deep
+Reinforcement Learning", Algorithm S3), with real worker processes.
+
+``workers`` processes each own an environment (seeded ``seed + rank``) and a local copy of the
+actor-critic; the global actor-critic and the optimiser's statistics live in shared memory.
+Each worker repeats, without any lock (Hogwild, Recht et al. 2011):
+
+  1. copy the global parameters into its local network, ``theta' <- theta``;
+  2. roll out ``t_max`` steps, or up to the end of the episode;
+  3. compute the n-step returns of the rollout, bootstrapped from ``V(s_{t_max})`` (from the
+     final observation where a time limit truncated the episode; 0 where it terminated),
+
+         R_t = r_t + gamma r_{t+1} + ... + gamma^{k-1} r_{t+k-1} + gamma^k V(s_{t+k}),
+
+     the forward view of the n-step return (``gae_lambda = 1``; below 1, GAE(lambda));
+  4. backpropagate lesson 05's loss ``-log pi(a_t|s_t) A_t + c_v (V(s_t) - R_t)^2 - c_H H`` in
+     the local network, and apply the local gradients to the shared parameters with the shared
+     optimiser (RMSProp with shared statistics, as in the paper, or a shared Adam).
+
+A shared counter of environment steps stops every worker at ``total_steps``. The main process
+reads the workers' episodes and update metrics from a queue, shows one progress bar, evaluates
+the shared network now and then (keep-best) and returns what every trainer returns, so the run
+directory, ``rlcourse evaluate`` and ``rlcourse video`` are the same as for A2C.
+
+Processes start with the ``fork`` method: a worker begins as a copy of the main process, so a
+function defined in a notebook cell (a student's ``update_fn``) reaches it unchanged, and the
+shared tensors are inherited without pickling. Each worker uses one torch thread. A worker that
+raises or dies stops the whole run within a second with its error; Ctrl-C stops every worker
+and returns what was learnt (the command line then saves it).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import queue as queue_module
+import signal
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from rlcourse.advantages import generalized_advantages
+from rlcourse.algos.a2c import (
+    Rollout,
+    a2c_checkpoint,
+    a2c_loss,
+    actor_critic_from_checkpoint,
+    greedy_evaluation,
+)
+from rlcourse.algos.a2c import act_fn_from_checkpoint as _actor_critic_act_fn_from_checkpoint
+from rlcourse.algos.base import TrainingFailed
+from rlcourse.envs.vector import check_env_id, make_vector_env
+from rlcourse.evaluation import ActFn
+from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
+from rlcourse.progress import progress_bar
+from rlcourse.runs import EpisodeLog
+from rlcourse.seeding import seed_everything
+from rlcourse.training import (
+    KeepBest,
+    UpdateLog,
+    VectorStepper,
+    check_settings,
+    explained_variance,
+)
+
+START_METHOD = "fork"
+"""Workers are forked: they inherit the shared tensors and every function of the main process
+(also one defined in a notebook). Available on Linux and macOS."""
+
+
+@dataclass
+class A3CConfig:
+    """Hyperparameters of A3C (the paper's names in the notes)."""
+
+    env_id: str = "CartPole-v1"
+    seed: int = 0
+    total_steps: int = 500_000
+    """Environment steps to train for, over all workers (the paper's T_max)."""
+    workers: int = 0
+    """Actor-learner processes; 0 = one per CPU core."""
+    t_max: int = 5
+    """Steps per rollout (fewer where an episode ends first)."""
+    gamma: float = 0.99
+    gae_lambda: float = 1.0
+    """1: the paper's n-step returns; below 1, GAE(lambda)."""
+    learning_rate: float = 7e-4
+    optimizer: str = "rmsprop"
+    """``rmsprop`` (shared statistics, the paper's) or ``adam`` (shared moments)."""
+    rmsprop_alpha: float = 0.99
+    rmsprop_eps: float = 1e-5
+    ent_coef: float = 0.01
+    """c_H, the weight of the entropy bonus (the paper's beta = 0.01)."""
+    vf_coef: float = 0.5
+    max_grad_norm: float = 40.0
+    """Clip each worker's gradient norm to this (0 = no clipping)."""
+    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    value_hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    activation: str = "tanh"
+    shared_trunk: bool = False
+    init_log_std: float = 0.0
+    eval_interval: int = 0
+    """Every this many steps (and at the end), evaluate the shared network greedily and keep
+    the best; 0 = return the last one."""
+    eval_episodes: int = 10
+    eval_seed: int = 1_000_000
+    stop_return: float = math.inf
+    """Stop once a greedy evaluation's mean reaches this (inf: never)."""
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first setting that is out of range."""
+        check_settings(self, [
+            (self.total_steps > 0, "total_steps must be positive"),
+            (self.workers >= 0, "workers must be non-negative (0 = one per core)"),
+            (self.t_max >= 1, "t_max must be at least 1"),
+            (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
+            (0.0 <= self.gae_lambda <= 1.0, "gae_lambda must lie in [0, 1]"),
+            (self.learning_rate > 0, "learning_rate must be positive"),
+            (self.optimizer in ("rmsprop", "adam"), "optimizer must be 'rmsprop' or 'adam'"),
+            (self.ent_coef >= 0, "ent_coef must be non-negative"),
+            (self.vf_coef >= 0, "vf_coef must be non-negative"),
+            (self.max_grad_norm >= 0, "max_grad_norm must be non-negative"),
+            (self.activation in ("tanh", "relu"), "activation must be 'tanh' or 'relu'"),
+            (all(h > 0 for h in self.hidden_sizes + self.value_hidden_sizes),
+             "hidden sizes must be positive"),
+            (self.eval_interval >= 0, "eval_interval must be non-negative (0 = none)"),
+            (self.eval_episodes >= 1, "eval_episodes must be at least 1"),
+            (self.seed >= 0, "seed must be non-negative"),
+        ])
+
+    @property
+    def worker_count(self) -> int:
+        """``workers``, or the number of CPU cores where it is 0."""
+        return self.workers or os.cpu_count() or 1
+
+
+ACTION_SPACES = ("discrete", "box")
+
+# Tuned defaults per environment, measured on a 2-core CPU; anything not listed keeps the default.
+DEFAULTS: dict[str, dict] = {
+    "CartPole-v1": {"total_steps": 300_000, "t_max": 8, "learning_rate": 1e-3,
+                    "optimizer": "adam", "ent_coef": 0.0, "gae_lambda": 0.95,
+                    "eval_interval": 10_000, "eval_episodes": 20, "stop_return": 500.0},
+}
+
+
+# --- shared optimisers ---------------------------------------------------------------------------
+
+
+def share_optimizer_state(optimizer: torch.optim.Optimizer,
+                          names: tuple[str, ...]) -> torch.optim.Optimizer:
+    """Create the optimiser's per-parameter statistics now, in shared memory, so that every
+    forked worker updates the same ones (PyTorch would create them lazily, per process)."""
+    for group in optimizer.param_groups:
+        for parameter in group["params"]:
+            state = optimizer.state[parameter]
+            state["step"] = torch.zeros(()).share_memory_()
+            for name in names:
+                state[name] = torch.zeros_like(parameter).share_memory_()
+    return optimizer
+
+
+def make_shared_optimizer(model: nn.Module, config: A3CConfig) -> torch.optim.Optimizer:
+    """Shared RMSProp (``g <- alpha g + (1 - alpha) grad^2``, ``theta <- theta - lr grad /
+    sqrt(g + eps)``, with ``g`` shared by all workers: the paper's choice) or shared Adam."""
+    if config.optimizer == "rmsprop":
+        optimizer = torch.optim.RMSprop(model.parameters(), lr=config.learning_rate,
+                                        alpha=config.rmsprop_alpha, eps=config.rmsprop_eps,
+                                        foreach=False)
+        return share_optimizer_state(optimizer, ("square_avg",))
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, foreach=False)
+    return share_optimizer_state(optimizer, ("exp_avg", "exp_avg_sq"))
+
+
+# --- one worker's rollout and update -------------------------------------------------------------
+
+
+def collect_worker_rollout(stepper: VectorStepper, model: ActorCritic, t_max: int,
+                           action_space: gym.Space) -> Rollout:
+    """Step one environment (a vector of one) until ``t_max`` transitions or an episode's end.
+
+    The rollout may start with the reset-only step that follows an episode's end (its row is
+    not valid), exactly as lesson 05's ``collect_rollout``.
+    """
+    obs_rows, action_rows, reward_rows = [], [], []
+    terminated_rows, truncated_rows, valid_rows = [], [], []
+    box = isinstance(action_space, gym.spaces.Box)
+    transitions = 0
+    while transitions < t_max:
+        obs = torch.as_tensor(stepper.obs.reshape(1, -1))
+        with torch.no_grad():
+            actions = model.act(obs)
+        env_actions = actions.numpy()
+        if box:
+            env_actions = np.clip(env_actions, action_space.low, action_space.high)
+        step = stepper.step(env_actions)
+        obs_rows.append(obs)
+        action_rows.append(actions)
+        reward_rows.append(torch.as_tensor(step.rewards, dtype=torch.float32))
+        terminated_rows.append(torch.as_tensor(step.terminated))
+        truncated_rows.append(torch.as_tensor(step.truncated))
+        valid_rows.append(torch.as_tensor(step.valid))
+        transitions += int(step.valid.sum())
+        if step.ended.any():
+            break
+    obs_rows.append(torch.as_tensor(stepper.obs.reshape(1, -1)))
+    return Rollout(torch.stack(obs_rows), torch.stack(action_rows), torch.stack(reward_rows),
+                   torch.stack(terminated_rows), torch.stack(truncated_rows),
+                   torch.stack(valid_rows))
+
+
+UpdateFn = Callable[[ActorCritic, ActorCritic, torch.optim.Optimizer, Rollout, "A3CConfig"],
+                    dict[str, float]]
+"""``metrics = update_fn(local_model, global_model, optimizer, rollout, config)``: one
+worker's update (the signature of ``a3c_update``)."""
+
+
+def a3c_update(local_model: ActorCritic, global_model: ActorCritic,
+               optimizer: torch.optim.Optimizer, rollout: Rollout,
+               config: A3CConfig) -> dict[str, float]:
+    """The loss of one rollout in the local network, its gradients applied to the shared one.
+
+    ``optimizer`` holds the *global* parameters: the local gradients are handed to them
+    (``global.grad = local.grad``) and the optimiser steps the shared tensors in place, with no
+    lock.
+    """
+    steps = rollout.rewards.shape[0]
+    flat_obs = rollout.obs.reshape(steps + 1, -1)
+    distribution, all_values = local_model(flat_obs[:steps])
+    with torch.no_grad():
+        last_value = local_model.value(flat_obs[steps:])
+    values = torch.cat([all_values.detach(), last_value]).reshape(steps + 1, 1)
+    advantages = generalized_advantages(rollout.rewards, values, rollout.terminated,
+                                        rollout.truncated, config.gamma, config.gae_lambda,
+                                        rollout.valid)
+    returns = advantages + values[:-1]
+    valid = rollout.valid.reshape(-1)
+    actions = rollout.actions.reshape(steps, *rollout.actions.shape[2:])
+    loss, metrics = a2c_loss(distribution.log_prob(actions)[valid],
+                             advantages.reshape(-1)[valid], all_values[valid],
+                             returns.reshape(-1)[valid], distribution.entropy()[valid],
+                             config.vf_coef, config.ent_coef)
+    local_model.zero_grad(set_to_none=True)
+    loss.backward()
+    grad_norm = float("nan")
+    if config.max_grad_norm > 0:
+        grad_norm = float(nn.utils.clip_grad_norm_(local_model.parameters(),
+                                                   config.max_grad_norm))
+    for local, shared in zip(local_model.parameters(), global_model.parameters(), strict=True):
+        shared.grad = local.grad  # this process's view of the shared parameter's gradient
+    optimizer.step()
+    metrics["explained_variance"] = explained_variance(all_values.detach()[valid],
+                                                       returns.reshape(-1)[valid])
+    metrics["grad_norm"] = grad_norm
+    return metrics
+
+
+def run_worker(rank: int, config: A3CConfig, spec: ActorCriticSpec, global_model: ActorCritic,
+               optimizer: torch.optim.Optimizer, counter: Any, stop: Any, messages: Any,
+               update_fn: UpdateFn | None = None) -> None:
+    """One actor-learner: copy, roll out, update, until the shared counter reaches the budget.
+
+    Sends ``("episode", rank, step, return, length)``, ``("update", rank, step, metrics)`` and,
+    if anything raises, ``("error", rank, traceback)`` before exiting with code 1.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the main process handles Ctrl-C
+    update = update_fn or a3c_update
+    try:
+        torch.set_num_threads(1)
+        seed_everything(config.seed + rank)
+        envs = make_vector_env(config.env_id, 1)
+        stepper = VectorStepper(envs, config.seed + rank, obs_dtype=np.float32)
+        local_model = ActorCritic(spec)
+        reported = 0
+        while not stop.is_set():
+            local_model.load_state_dict(global_model.state_dict())
+            before = stepper.steps
+            rollout = collect_worker_rollout(stepper, local_model, config.t_max,
+                                             envs.single_action_space)
+            metrics = update(local_model, global_model, optimizer, rollout, config)
+            with counter.get_lock():
+                counter.value += stepper.steps - before
+                total = counter.value
+            log = stepper.log
+            for i in range(reported, len(log)):
+                messages.put(("episode", rank, total, log.returns[i], log.lengths[i]))
+            reported = len(log)
+            messages.put(("update", rank, total, metrics))
+            if total >= config.total_steps:
+                break
+        stepper.close()
+    except BaseException:  # noqa: BLE001  (report anything, then fail loudly)
+        messages.put(("error", rank, traceback.format_exc()))
+        messages.close()
+        messages.join_thread()
+        os._exit(1)
+
+
+# --- training --------------------------------------------------------------------------------
+
+
+class WorkerError(TrainingFailed):
+    """A worker raised or was killed; the run was stopped."""
+
+
+@dataclass
+class TrainResult:
+    """What training returns: the shared actor-critic, its logs and its reproducible spec."""
+
+    model: ActorCritic
+    log: EpisodeLog
+    config: A3CConfig
+    spec: ActorCriticSpec
+    wall_s: float
+    updates: UpdateLog
+    evaluations: list[dict[str, float]] = field(default_factory=list)
+    selected_step: int | None = None
+    interrupted: bool = False
+    """True where Ctrl-C stopped the run early."""
+
+    def checkpoint(self) -> dict:
+        """A ``weights_only``-safe checkpoint dict (see ``rlcourse.algos.base``)."""
+        return a2c_checkpoint(self.spec, self.model.state_dict(), self.config,
+                              self.selected_step, None, algo="a3c")
+
+
+def train(config: A3CConfig, progress: bool | None = None,
+          callback: Callable[[int, EpisodeLog], bool] | None = None,
+          on_best: Callable[[int, dict], None] | None = None,
+          update_fn: UpdateFn | None = None) -> TrainResult:
+    """Train an actor-critic with ``config.worker_count`` asynchronous workers.
+
+    Args:
+        config: hyperparameters (validated first).
+        progress: show a progress bar (None: only in notebooks and terminals).
+        callback: called as episodes arrive with ``(steps, log)``; return True to stop.
+        on_best: called with ``(steps, checkpoint)`` at every new best evaluation.
+        update_fn: replaces ``a3c_update`` in every worker (a student's update); see
+            ``UpdateFn``.
+
+    Raises:
+        WorkerError: a worker raised (its traceback is in the message) or was killed.
+    """
+    config.validate()
+    check_env_id(config.env_id)
+    context = mp.get_context(START_METHOD)
+    probe = gym.make(config.env_id)
+    observation_space, action_space = probe.observation_space, probe.action_space
+    probe.close()
+    seed_everything(config.seed)
+    spec = ActorCriticSpec(policy_spec_for(observation_space, action_space, config.hidden_sizes,
+                                           config.activation, config.init_log_std),
+                           config.shared_trunk, list(config.value_hidden_sizes))
+    global_model = ActorCritic(spec).share_memory()
+    optimizer = make_shared_optimizer(global_model, config)
+    counter, stop, messages = context.Value("q", 0), context.Event(), context.Queue()
+    workers = [context.Process(target=run_worker, daemon=True, name=f"a3c-worker-{rank}",
+                               args=(rank, config, spec, global_model, optimizer, counter, stop,
+                                     messages, update_fn))
+               for rank in range(config.worker_count)]
+    keep_best = KeepBest(
+        config.eval_interval, config.total_steps,
+        evaluate=lambda: greedy_evaluation(global_model, config, observation_space,
+                                           action_space),
+        state=global_model.state_dict,
+        on_best=None if on_best is None else (
+            lambda steps, kept: on_best(steps, a2c_checkpoint(spec, kept, config, steps, None,
+                                                              "a3c"))),
+        stop_return=config.stop_return)
+    log, updates = EpisodeLog(), UpdateLog(every=10 * config.worker_count)
+    start = time.perf_counter()
+    interrupted = False
+    failure: str | None = None
+    bar = progress_bar(config.total_steps, f"a3c {config.env_id} x{len(workers)}", progress)
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for worker in workers:
+            worker.start()
+        while True:
+            try:
+                message = messages.get(timeout=0.2)
+            except queue_module.Empty:
+                message = None
+            if message is not None:
+                kind, rank, steps = message[0], message[1], message[2]
+                if kind == "episode":
+                    log.add(steps, message[3], message[4], time.perf_counter() - start, rank)
+                    if callback is not None and callback(steps, log):
+                        break
+                elif kind == "update":
+                    updates.add(steps, message[3])
+                elif kind == "error":
+                    failure = f"worker {rank} raised:\n{steps}"
+                    break
+            dead = [w for w in workers if w.exitcode not in (None, 0)]
+            if dead:
+                failure = failure or _describe_death(dead[0], messages)
+                break
+            steps = min(counter.value, config.total_steps)
+            bar.update(max(steps - bar.n, 0))
+            if log.returns:
+                bar.set_postfix(mean_return=f"{log.recent_mean():.1f}")
+            if keep_best.maybe_evaluate(steps):
+                bar.set_postfix(greedy=f"{keep_best.evaluations[-1]['mean']:.1f}",
+                                best=f"{keep_best.best_mean:.1f}")
+            if keep_best.should_stop or all(w.exitcode == 0 for w in workers):
+                break
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        stop.set()
+        _stop_workers(workers)
+        bar.close()
+        torch.set_num_threads(previous_threads)
+    if failure is not None:
+        raise WorkerError(f"A3C stopped: {failure}")
+    best_state = keep_best.finish(min(counter.value, config.total_steps))
+    if best_state is not None:
+        global_model.load_state_dict(best_state)
+    return TrainResult(global_model, log, config, spec, time.perf_counter() - start, updates,
+                       keep_best.evaluations, keep_best.best_step, interrupted)
+
+
+def _describe_death(worker: Any, messages: Any) -> str:
+    """The error a dead worker reported, or how it died."""
+    deadline = time.monotonic() + 1.0
+    while time.monotonic() < deadline:  # its last words may still be in the queue
+        try:
+            message = messages.get(timeout=0.1)
+        except queue_module.Empty:
+            continue
+        if message[0] == "error":
+            return f"worker {message[1]} raised:\n{message[2]}"
+    code = worker.exitcode
+    how = f"was killed by signal {-code}" if code < 0 else f"exited with code {code}"
+    return f"{worker.name} {how}"
+
+
+def _stop_workers(workers: list[Any], grace_s: float = 2.0) -> None:
+    """Let the workers see the stop flag, then terminate and finally kill what is left."""
+    deadline = time.monotonic() + grace_s
+    for worker in workers:
+        if worker.pid is not None:
+            worker.join(max(deadline - time.monotonic(), 0.0))
+    for worker in workers:
+        if worker.is_alive():
+            worker.terminate()
+            worker.join(1.0)
+        if worker.is_alive():
+            worker.kill()
+            worker.join()
+
+
+# --- rebuilding a trained agent --------------------------------------------------------------
+
+
+def act_fn_from_checkpoint(checkpoint: dict[str, Any], env_id: str,
+                           deterministic: bool = True) -> ActFn:
+    """The trained policy as ``actions = act_fn(observations)``: the most probable action by
+    default, sampled with ``deterministic=False``."""
+    return _actor_critic_act_fn_from_checkpoint(checkpoint, env_id, deterministic, algo="a3c")
+
+
+__all__ = ["A3CConfig", "ACTION_SPACES", "DEFAULTS", "START_METHOD", "TrainResult",
+           "WorkerError", "a3c_update", "act_fn_from_checkpoint", "actor_critic_from_checkpoint",
+           "collect_worker_rollout", "make_shared_optimizer", "run_worker", "train"]

@@ -1,0 +1,207 @@
+"""A3C: shared optimiser state, the worker's rollout and update, determinism with one worker,
+faults (a worker that raises, one killed with SIGKILL), Ctrl-C, the command line and the
+CartPole learning test with 2 workers."""
+
+import json
+import multiprocessing as mp
+import os
+import signal
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from rlcourse.algos import a3c
+from rlcourse.algos.a3c import (
+    DEFAULTS,
+    A3CConfig,
+    WorkerError,
+    a3c_update,
+    collect_worker_rollout,
+    make_shared_optimizer,
+    train,
+)
+from rlcourse.cli import main
+from rlcourse.envs.vector import make_vector_env
+from rlcourse.evaluation import evaluate
+from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
+from rlcourse.training import VectorStepper
+
+SMALL = {"hidden_sizes": [16], "value_hidden_sizes": [16]}
+
+
+class FailingCartPole(gym.Wrapper):
+    """CartPole that raises on its ``fail_at``-th step (counted across episodes)."""
+
+    def __init__(self, fail_at: int = 300):
+        super().__init__(gym.make("CartPole-v1"))
+        self.fail_at, self.count = fail_at, 0
+
+    def step(self, action):
+        self.count += 1
+        if self.count >= self.fail_at:
+            raise RuntimeError("the simulator broke at step 300")
+        return self.env.step(action)
+
+
+if "tests/FailingCartPole-v0" not in gym.registry:
+    gym.register("tests/FailingCartPole-v0", entry_point=FailingCartPole)
+
+
+def spec():
+    return ActorCriticSpec(policy_spec_for(gym.spaces.Box(-1, 1, (4,)), gym.spaces.Discrete(2),
+                                           [16]), False, [16])
+
+
+def no_workers_left():
+    deadline = time.monotonic() + 5
+    while mp.active_children() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return not mp.active_children()
+
+
+@pytest.mark.parametrize("name,keys", [("rmsprop", {"step", "square_avg"}),
+                                       ("adam", {"step", "exp_avg", "exp_avg_sq"})])
+def test_optimizer_statistics_live_in_shared_memory(name, keys):
+    model = ActorCritic(spec()).share_memory()
+    optimizer = make_shared_optimizer(model, A3CConfig(optimizer=name))
+    for parameter in model.parameters():
+        state = optimizer.state[parameter]
+        assert set(state) == keys and all(t.is_shared() for t in state.values())
+    # A step uses (and moves) the shared statistics rather than making new ones.
+    before = {k: v.clone() for k, v in optimizer.state[next(model.parameters())].items()}
+    for parameter in model.parameters():
+        parameter.grad = torch.ones_like(parameter)
+    optimizer.step()
+    after = optimizer.state[next(model.parameters())]
+    assert after["step"] == before["step"] + 1 and after["step"].is_shared()
+
+
+def test_worker_rollout_stops_at_t_max_or_the_end_of_an_episode():
+    envs = make_vector_env("CartPole-v1", 1, env_kwargs={"max_episode_steps": 7})
+    stepper = VectorStepper(envs, seed=0, obs_dtype=np.float32)
+    torch.manual_seed(0)
+    model = ActorCritic(spec())
+    first = collect_worker_rollout(stepper, model, 5, envs.single_action_space)
+    second = collect_worker_rollout(stepper, model, 5, envs.single_action_space)
+    assert first.rewards.shape == (5, 1) and bool(first.valid.all())
+    # Two steps left before the time limit: the rollout stops at the truncation ...
+    assert second.rewards.shape == (2, 1) and bool(second.truncated[-1, 0])
+    # ... and the next one begins with the reset-only step.
+    third = collect_worker_rollout(stepper, model, 5, envs.single_action_space)
+    assert not bool(third.valid[0, 0]) and int(third.valid.sum()) == 5
+    stepper.close()
+
+
+def test_update_hands_local_gradients_to_the_shared_parameters():
+    envs = make_vector_env("CartPole-v1", 1)
+    stepper = VectorStepper(envs, seed=0, obs_dtype=np.float32)
+    torch.manual_seed(0)
+    global_model = ActorCritic(spec()).share_memory()
+    local_model = ActorCritic(spec())
+    local_model.load_state_dict(global_model.state_dict())
+    config = A3CConfig(optimizer="adam", learning_rate=1e-2)
+    optimizer = make_shared_optimizer(global_model, config)
+    rollout = collect_worker_rollout(stepper, local_model, 5, envs.single_action_space)
+    before = [p.clone() for p in global_model.parameters()]
+    local_before = [p.clone() for p in local_model.parameters()]
+    metrics = a3c_update(local_model, global_model, optimizer, rollout, config)
+    assert {"policy_loss", "value_loss", "entropy", "explained_variance", "grad_norm"} <= set(
+        metrics)
+    assert any(not torch.equal(a, b) for a, b in zip(before, global_model.parameters(),
+                                                      strict=True))
+    # The local copy is only refreshed by the next pull: the step moved the shared tensors.
+    assert all(torch.equal(a, b) for a, b in zip(local_before, local_model.parameters(),
+                                                 strict=True))
+    stepper.close()
+
+
+def test_one_worker_with_a_fixed_seed_is_reproducible_and_runs_a_students_update():
+    calls = mp.get_context("fork").Value("i", 0)
+
+    def update(local_model, global_model, optimizer, rollout, config):  # defined here, not
+        with calls.get_lock():  # importable: it reaches the worker because workers fork
+            calls.value += 1
+        return a3c_update(local_model, global_model, optimizer, rollout, config)
+
+    config = A3CConfig(total_steps=1_000, workers=1, **SMALL)
+    first = train(config, progress=False, update_fn=update)
+    second = train(config, progress=False)
+    assert calls.value > 100
+    assert first.log.returns == second.log.returns
+    for a, b in zip(first.model.parameters(), second.model.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert set(first.log.workers) == {0}
+
+
+def test_a_worker_that_raises_stops_the_run_with_its_error():
+    config = A3CConfig(env_id="tests/FailingCartPole-v0", total_steps=100_000, workers=2,
+                       **SMALL)
+    start = time.monotonic()
+    with pytest.raises(WorkerError, match="the simulator broke at step 300"):
+        train(config, progress=False)
+    assert time.monotonic() - start < 20
+    assert no_workers_left()
+
+
+def test_a_killed_worker_stops_the_run_and_leaves_no_process_behind():
+    killed = []
+
+    def kill_a_worker(steps, log):
+        if not killed and steps > 500:
+            victim = next(p for p in mp.active_children() if p.name == "a3c-worker-1")
+            os.kill(victim.pid, signal.SIGKILL)
+            killed.append(victim.pid)
+        return False
+
+    config = A3CConfig(total_steps=1_000_000, workers=2, **SMALL)
+    with pytest.raises(WorkerError, match="a3c-worker-1 was killed by signal 9"):
+        train(config, progress=False, callback=kill_a_worker)
+    assert killed and no_workers_left()
+
+
+def test_ctrl_c_stops_every_worker_and_returns_what_was_learnt():
+    def interrupt(steps, log):
+        if steps > 2_000:
+            os.kill(os.getpid(), signal.SIGINT)
+        return False
+
+    config = A3CConfig(total_steps=1_000_000, workers=2, **SMALL)
+    result = train(config, progress=False, callback=interrupt)
+    assert result.interrupted and 2_000 < result.log.steps[-1] < 1_000_000
+    assert no_workers_left()
+    act = a3c.act_fn_from_checkpoint(result.checkpoint(), "CartPole-v1")
+    assert act(np.zeros((2, 4), dtype=np.float32)).shape == (2,)
+
+
+def test_cli_trains_with_workers_and_reports_a_failure(tmp_path, capsys):
+    out = tmp_path / "a3c"
+    assert main(["train", "a3c", "--env", "CartPole-v1", "--workers", "2", "--total-steps",
+                 "3000", "--set", "eval_interval=1000", "--set", "eval_episodes=2", "--out",
+                 str(out), "--no-progress"]) == 0
+    header = (out / "metrics.csv").read_text().splitlines()[0]
+    assert header == "step,episode,return,length,wall_s,worker"
+    assert json.loads((out / "config.json").read_text())["config"]["workers"] == 2
+    capsys.readouterr()
+    assert main(["evaluate", str(out), "--episodes", "3", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes"] == 3
+    # A failing worker: one line of error, exit code 1, the best network so far kept.
+    failing = tmp_path / "failing"
+    code = main(["train", "a3c", "--env", "tests/FailingCartPole-v0", "--workers", "2",
+                 "--total-steps", "100000", "--set", "eval_interval=200", "--set",
+                 "eval_episodes=1", "--out", str(failing), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 1 and "the simulator broke" in err and "model.pt" in err
+    assert main(["evaluate", str(failing), "--episodes", "1", "--json"]) == 0
+    assert main(["train", "ppo", "--env", "CartPole-v1", "--workers", "2"]) == 2
+
+
+@pytest.mark.learning
+def test_a3c_solves_cartpole_with_two_workers():
+    result = train(A3CConfig(**{**DEFAULTS["CartPole-v1"], "seed": 0, "workers": 2}),
+                   progress=False)
+    act = a3c.act_fn_from_checkpoint(result.checkpoint(), "CartPole-v1")
+    score = evaluate(act, "CartPole-v1", episodes=100, seed=10_000)
+    assert score.mean >= 475, score
