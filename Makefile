@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	$(BIN)/python -m pip install --quiet -e ".[dev,distributed]"
 	$(BIN)/python -m pip uninstall --quiet --yes pygame
 	$(BIN)/python -m pip install --quiet --force-reinstall --no-deps pygame-ce
 	$(BIN)/python -c "import pygame, torch; assert pygame.IS_CE; print('torch', torch.__version__, '| pygame-ce', pygame.version.ver)"

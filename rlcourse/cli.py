@@ -51,6 +51,13 @@ def _train(args: argparse.Namespace) -> int:
                 raise ValueError(f"--workers applies to asynchronous algorithms (a3c), not "
                                  f"{args.algo}")
             overrides["workers"] = args.workers
+        for option in ("backend", "address"):
+            value = getattr(args, option)
+            if value is None:
+                continue
+            if option not in {f.name for f in dataclasses.fields(algorithm.config_type())}:
+                raise ValueError(f"--{option} applies to a3c, not {args.algo}")
+            overrides[option] = value
         config = build_config(algorithm, args.env, overrides)
     except ValueError as error:
         raise UsageError(str(error)) from None
@@ -173,6 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--workers", type=int,
                        help="worker processes of an asynchronous algorithm (a3c; default: one "
                        "per core)")
+    train.add_argument("--backend", choices=["processes", "ray"],
+                       help="where a3c's workers run: forked processes (default) or Ray actors")
+    train.add_argument("--address", help="with --backend ray: the Ray cluster to join "
+                       "(HOST:PORT or auto; default: start a local Ray instance)")
     train.add_argument("--out", help="run directory (default runs/ALGO-ENV-seedN)")
     train.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override a hyperparameter (repeatable)")

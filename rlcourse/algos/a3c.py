@@ -113,6 +113,12 @@ class A3CConfig:
     eval_seed: int = 1_000_000
     stop_return: float = math.inf
     """Stop once a greedy evaluation's mean reaches this (inf: never)."""
+    backend: str = "processes"
+    """``processes`` (forked workers on this machine, Hogwild) or ``ray`` (Ray actors with a
+    parameter server, on a local Ray instance or the cluster at ``address``)."""
+    address: str = ""
+    """With ``backend="ray"``: the cluster to join (``HOST:PORT``, or ``auto``); empty starts a
+    local Ray instance with one CPU per worker."""
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first setting that is out of range."""
@@ -133,6 +139,8 @@ class A3CConfig:
             (self.eval_interval >= 0, "eval_interval must be non-negative (0 = none)"),
             (self.eval_episodes >= 1, "eval_episodes must be at least 1"),
             (self.seed >= 0, "seed must be non-negative"),
+            (self.backend in ("processes", "ray"), "backend must be 'processes' or 'ray'"),
+            (not self.address or self.backend == "ray", "address needs backend='ray'"),
         ])
 
     @property
@@ -347,6 +355,9 @@ def train(config: A3CConfig, progress: bool | None = None,
 
     Raises:
         WorkerError: a worker raised (its traceback is in the message) or was killed.
+
+    With ``config.backend == "ray"`` the workers run as Ray actors instead
+    (``rlcourse.algos.a3c_ray``); everything else is the same.
     """
     config.validate()
     check_env_id(config.env_id)
@@ -358,6 +369,11 @@ def train(config: A3CConfig, progress: bool | None = None,
     spec = ActorCriticSpec(policy_spec_for(observation_space, action_space, config.hidden_sizes,
                                            config.activation, config.init_log_std),
                            config.shared_trunk, list(config.value_hidden_sizes))
+    if config.backend == "ray":
+        from rlcourse.algos.a3c_ray import train_on_ray
+
+        return train_on_ray(config, spec, observation_space, action_space, progress, callback,
+                            on_best, update_fn)
     global_model = ActorCritic(spec).share_memory()
     optimizer = make_shared_optimizer(global_model, config)
     counter, stop, messages = context.Value("q", 0), context.Event(), context.Queue()

@@ -181,6 +181,13 @@ DEFAULTS: dict[str, dict] = {
                                  "batch_size": 64, "n_epochs": 4, "gamma": 0.999,
                                  "gae_lambda": 0.98, "ent_coef": 0.01,
                                  "eval_interval": 50_000, "eval_episodes": 30},
+    # The racetrack paper's environment, trained with 3 other vehicles as the paper did; 4
+    # environments in worker processes (the simulation dominates the step).
+    "rlcourse/LapRacetrack-v0": {"total_steps": 400_000, "num_envs": 4, "n_steps": 256,
+                                 "batch_size": 64, "n_epochs": 10, "gamma": 0.99,
+                                 "gae_lambda": 0.95, "hidden_sizes": [256, 256],
+                                 "value_hidden_sizes": [256, 256], "init_log_std": -0.5,
+                                 "eval_interval": 20_000, "eval_episodes": 10},
 }
 
 

@@ -30,3 +30,13 @@ if "rlcourse/RandomWalk19-v0" not in registry:  # Sutton & Barto Example 7.1
         entry_point="rlcourse.envs.random_walk:RandomWalkEnv",
         max_episode_steps=1000,  # a walk from the centre lasts 100 steps on average
     )
+
+# The racetrack of the paper "Implementation of Deep Reinforcement Learning Algorithms on
+# Racetrack Environment"
+if "rlcourse/LapRacetrack-v0" not in registry:
+    register(
+        id="rlcourse/LapRacetrack-v0",
+        entry_point="rlcourse.envs.lap_racetrack:LapRacetrackEnv",
+        max_episode_steps=200,  # a truncation (TimeLimit); the environment never ends for time
+        kwargs={"other_vehicles": 3},  # the paper trains with 3; tests pass 0, 3 and 8
+    )

@@ -1,0 +1,53 @@
+"""A3C on Ray: a local Ray instance with 2 CPUs runs the workers as actors around a parameter
+server and learns CartPole; the run directory is the same as with processes."""
+
+import json
+
+import pytest
+
+from rlcourse.algos import a3c
+from rlcourse.algos.a3c import DEFAULTS, A3CConfig
+from rlcourse.cli import main
+from rlcourse.evaluation import evaluate
+
+ray = pytest.importorskip("ray", reason="the distributed extra: pip install -e '.[distributed]'")
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+@pytest.mark.learning
+def test_a3c_on_ray_learns_cartpole(local_ray):
+    config = A3CConfig(**{**DEFAULTS["CartPole-v1"], "seed": 0, "workers": 2,
+                          "backend": "ray"})
+    result = a3c.train(config, progress=False)
+    assert set(result.log.workers) == {0, 1} and result.updates.rows
+    act = a3c.act_fn_from_checkpoint(result.checkpoint(), "CartPole-v1")
+    score = evaluate(act, "CartPole-v1", episodes=100, seed=10_000)
+    assert score.mean >= 475, score
+
+
+def test_cli_writes_the_same_run_directory_on_ray(local_ray, tmp_path, capsys):
+    out = tmp_path / "a3c-ray"
+    assert main(["train", "a3c", "--env", "CartPole-v1", "--backend", "ray", "--workers", "2",
+                 "--total-steps", "2000", "--set", "eval_interval=1000", "--set",
+                 "eval_episodes=2", "--out", str(out), "--no-progress"]) == 0
+    assert (out / "metrics.csv").read_text().splitlines()[0].endswith(",worker")
+    config = json.loads((out / "config.json").read_text())
+    assert config["config"]["backend"] == "ray" and config["selected_step"] is not None
+    capsys.readouterr()
+    assert main(["evaluate", str(out), "--episodes", "2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes"] == 2
+
+
+def test_a_failing_ray_worker_stops_the_run(local_ray):
+    def broken_update(local_model, global_model, optimizer, rollout, config):
+        raise RuntimeError("a student's update raised")
+
+    config = A3CConfig(total_steps=10_000, workers=2, backend="ray")
+    with pytest.raises(a3c.WorkerError, match="a student's update raised"):
+        a3c.train(config, progress=False, update_fn=broken_update)
