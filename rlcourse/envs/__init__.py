@@ -2,6 +2,7 @@
 
 from gymnasium.envs.registration import register, registry
 
+from rlcourse.envs import bipedal_discrete as _bipedal  # noqa: F401  (registers its ids)
 from rlcourse.envs import flappy as _flappy  # noqa: F401  (registers the Flappy Bird ids)
 from rlcourse.envs.continuous_cartpole import ContinuousCartPoleEnv
 from rlcourse.envs.random_walk import RandomWalkEnv

@@ -1,0 +1,46 @@
+"""`rlcourse reproduce racetrack-table-iv`: the shipped racetrack agents tested with 0, 3 and 8
+other vehicles, beside the paper's Table IV."""
+
+import json
+
+import pytest
+
+from rlcourse.cli import main
+from rlcourse.reproduce.racetrack import PAPER_TABLE_IV, format_table, shipped_run, table_iv
+
+
+def test_table_iv_holds_the_papers_rows():
+    assert PAPER_TABLE_IV["ppo"] == {"0": 152.0, "3": 126.0, "8": 72.0}
+    assert PAPER_TABLE_IV["ddpg"] == {"0": 142.0, "3": 38.0, "8": 38.0}
+    assert PAPER_TABLE_IV["a3c"] == {"0": 92.0, "3": 92.0, "8": 29.0}
+
+
+@pytest.mark.skipif(not (shipped_run("ppo") / "model.pt").exists(),
+                    reason="the PPO racetrack agent is not shipped")
+def test_json_maps_each_algorithm_to_its_three_columns(capsys):
+    assert main(["reproduce", "racetrack-table-iv", "--quick", "--json"]) == 0
+    table = json.loads(capsys.readouterr().out)
+    assert table["paper"] == PAPER_TABLE_IV
+    assert set(table["ppo"]) == {"0", "3", "8"}
+    for cell in table["ppo"].values():
+        assert set(cell) == {"mean", "std", "episodes"} and cell["episodes"] == 10
+    text = format_table(table)
+    assert "| PPO |" in text and "(paper 152)" in text and "| DDPG | - (paper 142)" in text
+
+
+def test_table_iv_tests_every_shipped_agent_on_the_three_traffic_settings(monkeypatch):
+    calls = []
+
+    def fake_evaluate(act, env_id, episodes, seed, env_kwargs=None, info_key=None):
+        from rlcourse.evaluation import EvaluationResult
+
+        calls.append((env_id, episodes, seed, env_kwargs["other_vehicles"]))
+        return EvaluationResult(1.0, 0.0, 1.0, 1.0, episodes, (1.0,) * episodes)
+
+    if not (shipped_run("ppo") / "model.pt").exists():
+        pytest.skip("the PPO racetrack agent is not shipped")
+    monkeypatch.setattr("rlcourse.evaluation.evaluate", fake_evaluate)
+    table = table_iv(quick=False)
+    assert [c[3] for c in calls if c[0] == "rlcourse/LapRacetrack-v0"][:3] == [0, 3, 8]
+    assert all(c[1] == 100 and c[2] == 10_000 for c in calls)
+    assert table["ppo"]["8"] == {"mean": 1.0, "std": 0.0, "episodes": 100}
