@@ -20,15 +20,8 @@ stopped; the first network that passes ends the run.
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import statistics
-import subprocess
-import sys
-import time
+from time_to_solve import race_main
 
-LAUNCH_ENV = "PPO_BENCHMARK_LAUNCH"
 THRESHOLD = 475.0
 TEST_EPISODES, TEST_SEED, TEST_EVERY = 100, 12345, 2_048
 ZOO_STEPS = 100_000
@@ -86,71 +79,6 @@ def sb3(seed: int, watch) -> dict[str, float]:
     return watch.result(ZOO_STEPS)
 
 
-def child(name: str, seed: int) -> None:
-    """One run in this fresh process; prints its result as JSON."""
-    import torch
-
-    torch.set_num_threads(1)
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from time_to_solve import Stopwatch
-
-    watch = Stopwatch("CartPole-v1", THRESHOLD, TEST_EVERY, TEST_EPISODES, TEST_SEED)
-    # The clock started when the parent launched this process, imports included.
-    watch.start = time.perf_counter() - (time.time() - float(os.environ[LAUNCH_ENV]))
-    result = {"ours": ours, "sb3": sb3}[name](seed, watch)
-    print(json.dumps(result))
-
-
-def run_in_fresh_process(name: str, seed: int) -> dict[str, float]:
-    """Launch ``child(name, seed)`` and read its result."""
-    env = {**os.environ, LAUNCH_ENV: repr(time.time()), "OMP_NUM_THREADS": "1"}
-    done = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", name,
-                           "--seeds", str(seed)], env=env, capture_output=True, text=True,
-                          check=True)
-    return json.loads(done.stdout.strip().splitlines()[-1])
-
-
-def main() -> None:
-    """Run the benchmark and print the table."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--child", choices=["ours", "sb3"], help=argparse.SUPPRESS)
-    args = parser.parse_args()
-    if args.child:
-        child(args.child, args.seeds[0])
-        return
-
-    rows: dict[str, list[dict[str, float]]] = {"ours": [], "sb3": []}
-    for i, seed in enumerate(args.seeds):
-        order = ["ours", "sb3"]
-        for name in order if i % 2 == 0 else order[::-1]:
-            measured = run_in_fresh_process(name, seed)
-            rows[name].append(measured)
-            print(f"seed {seed} {name}: solved={measured['solved']} after "
-                  f"{measured['seconds']:.1f} s, {measured['steps']} steps", flush=True)
-
-    def median(name: str, key: str) -> float:
-        values = [r[key] for r in rows[name] if r["solved"]]
-        return statistics.median(values) if values else float("nan")
-
-    print()
-    print(f"PPO on CartPole-v1, seeds {', '.join(map(str, args.seeds))}: whole-process seconds "
-          f"and env steps until a network scores >= {THRESHOLD:.0f} greedily over "
-          f"{TEST_EPISODES} episodes (medians over the seeds that got there; tests every "
-          f"{TEST_EVERY:,} steps, clock stopped)")
-    print("| implementation | seconds to 475 | env steps to 475 | seeds solved |")
-    print("|---|---:|---:|---:|")
-    for name, label in (("ours", "rlcourse ppo (tuned DEFAULTS)"),
-                        ("sb3", "Stable-Baselines3 PPO (RL Zoo)")):
-        solved = sum(r["solved"] for r in rows[name])
-        print(f"| {label} | {median(name, 'seconds'):.1f} | {median(name, 'steps'):,.0f} | "
-              f"{solved}/{len(rows[name])} |")
-    ratios = [o["seconds"] / s["seconds"] for o, s in zip(rows["ours"], rows["sb3"], strict=True)
-              if o["solved"] and s["solved"]]
-    if ratios:
-        print(f"\ntime ratio ours / SB3 (median over seeds both solved): "
-              f"{statistics.median(ratios):.2f}")
-
-
 if __name__ == "__main__":
-    main()
+    race_main(__doc__, {"ours": ours, "sb3": sb3}, "CartPole-v1", THRESHOLD, TEST_EVERY,
+              TEST_EPISODES, TEST_SEED, "PPO on CartPole-v1")

@@ -57,3 +57,74 @@ class Stopwatch:
                     "budget": budget}
         seconds, steps = self.solved_at
         return {"seconds": seconds, "steps": steps, "solved": True, "budget": budget}
+
+
+# --- whole-process races: each run in a fresh Python process -----------------------------------
+
+LAUNCH_ENV = "RLCOURSE_BENCHMARK_LAUNCH"
+
+
+def race_main(doc: str, runners: dict, env_id: str, threshold: float, every: int,
+              episodes: int, seed: int, title: str) -> None:
+    """The command line of a whole-process race between ``runners["ours"]`` and
+    ``runners["sb3"]`` (each ``run(seed, watch) -> watch.result(...)``).
+
+    Without ``--child`` it launches one fresh process per implementation and seed (alternating
+    which goes first), whose clock starts at launch, so imports count; prints the table and the
+    median ratio of the per-seed times.
+    """
+    import argparse
+    import json
+    import os
+    import statistics
+    import subprocess
+    import sys
+
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--child", choices=sorted(runners), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        import torch
+
+        torch.set_num_threads(1)
+        watch = Stopwatch(env_id, threshold, every, episodes, seed)
+        watch.start = time.perf_counter() - (time.time() - float(os.environ[LAUNCH_ENV]))
+        print(json.dumps(runners[args.child](args.seeds[0], watch)))
+        return
+
+    script = os.path.abspath(sys.argv[0])
+    rows: dict[str, list[dict[str, float]]] = {"ours": [], "sb3": []}
+    for i, run_seed in enumerate(args.seeds):
+        order = ["ours", "sb3"] if i % 2 == 0 else ["sb3", "ours"]
+        for name in order:
+            env = {**os.environ, LAUNCH_ENV: repr(time.time()), "OMP_NUM_THREADS": "1"}
+            done = subprocess.run([sys.executable, script, "--child", name, "--seeds",
+                                   str(run_seed)], env=env, capture_output=True, text=True,
+                                  check=True)
+            measured = json.loads(done.stdout.strip().splitlines()[-1])
+            rows[name].append(measured)
+            print(f"seed {run_seed} {name}: solved={measured['solved']} after "
+                  f"{measured['seconds']:.1f} s, {measured['steps']} steps", flush=True)
+
+    def median(name: str, key: str) -> float:
+        values = [r[key] for r in rows[name] if r["solved"]]
+        return statistics.median(values) if values else float("nan")
+
+    print()
+    print(f"{title}, seeds {', '.join(map(str, args.seeds))}: whole-process seconds and env "
+          f"steps until a network scores >= {threshold:g} greedily over {episodes} episodes "
+          f"(medians over the seeds that got there; tests every {every:,} steps, clock "
+          "stopped)")
+    print("| implementation | seconds | env steps | seeds solved |")
+    print("|---|---:|---:|---:|")
+    for name, label in (("ours", "rlcourse (tuned DEFAULTS)"), ("sb3", "Stable-Baselines3 "
+                                                                   "(RL Zoo)")):
+        solved = sum(r["solved"] for r in rows[name])
+        print(f"| {label} | {median(name, 'seconds'):.1f} | {median(name, 'steps'):,.0f} | "
+              f"{solved}/{len(rows[name])} |")
+    ratios = [o["seconds"] / s["seconds"] for o, s in zip(rows["ours"], rows["sb3"], strict=True)
+              if o["solved"] and s["solved"]]
+    if ratios:
+        print(f"\ntime ratio ours / SB3 (median over seeds both solved): "
+              f"{statistics.median(ratios):.2f}")

@@ -1,0 +1,790 @@
+"""Exercises of lesson 08 (PPO).
+
+Two building blocks, the clipped surrogate loss and the clipped value loss, then the whole
+minibatch-epoch update that the real trainer runs (``rlcourse.algos.ppo.train(config,
+update_fn=...)``), and conceptual questions on the clip and the KL divergence. Every reference
+is the package's own code: ``clipped_surrogate_loss``, ``clipped_value_loss`` and
+``ppo_update`` from ``rlcourse.algos.ppo``.
+
+A wrong value is compared with what each usual mistake gives on the same inputs, so the message
+names the mistake that reproduces the student's numbers. For the update, the mistakes are
+written out as one parameterised copy of the update (``_update_with``), checked by the tests to
+equal ``ppo_update`` when no slip is switched on; it reruns the student's case with one slip at
+a time, and the slip that reproduces the student's gradients is the diagnosis.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from rlcourse.advantages import generalized_advantages
+from rlcourse.algos.a2c import Rollout, collect_rollout
+from rlcourse.algos.ppo import PPOConfig, clipped_surrogate_loss, clipped_value_loss, ppo_update
+from rlcourse.envs.vector import make_vector_env
+from rlcourse.exercises.lesson02 import _close, _first_difference, _flat, _scale_of
+from rlcourse.exercises.questions import multiple_choice, numeric_answer
+from rlcourse.exercises.spec import Case, Exercise, WrongOutput, compare_scalars, tensor_to_plain
+from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
+from rlcourse.seeding import seed_everything
+from rlcourse.threads import torch_threads
+from rlcourse.training import VectorStepper, explained_variance
+
+LESSON = "08_ppo"
+
+
+def _leaked(t: torch.Tensor) -> bool:
+    return t.grad is not None and bool(t.grad.abs().sum() > 0)
+
+
+def _scalar_loss(loss: Any, what: str, batch: str) -> torch.Tensor:
+    """The student's loss, or ``WrongOutput`` saying what is wrong with its kind or shape."""
+    if isinstance(loss, tuple) and loss and isinstance(loss[0], torch.Tensor):
+        raise WrongOutput(f"{what} should return only the loss tensor, not a tuple")
+    if not isinstance(loss, torch.Tensor):
+        raise WrongOutput(f"{what} should return a torch.Tensor, got {type(loss).__name__}")
+    if loss.dim() != 0:
+        raise WrongOutput(f"the loss should be a scalar (shape ()), you returned shape "
+                          f"{tuple(loss.shape)}: average over the {batch}")
+    if not loss.requires_grad:
+        raise WrongOutput("the loss has no gradient: compute it from the tensors you are given "
+                          "(not from copies, numpy arrays or .item() numbers)")
+    return loss
+
+
+def _compare_gradient(expected: dict, got: dict, what: str) -> str | None:
+    want = np.asarray(expected["values"], dtype=float).reshape(-1)
+    have = np.asarray(got["values"], dtype=float).reshape(-1)
+    if want.shape != have.shape or not np.allclose(want, have, rtol=1e-4, atol=1e-6):
+        return (f"{what} differs from the reference "
+                f"({_first_difference(have.tolist(), want.tolist(), what)}): the loss has the "
+                "right value but not the right dependence on the inputs; build it from the "
+                "tensors you are given, and let the clip decide where the gradient is zero")
+    return None
+
+
+def _first_matching(value: float, expected: float,
+                    mistakes: list[tuple[float, str]]) -> str | None:
+    for wrong, explanation in mistakes:
+        if (math.isfinite(wrong) and not math.isclose(wrong, expected, rel_tol=1e-4, abs_tol=1e-5)
+                and math.isclose(wrong, value, rel_tol=1e-4, abs_tol=1e-5)):
+            return explanation
+    return None
+
+
+# --- clipped_surrogate_loss(log_probs, old_log_probs, advantages, clip_range) -> loss -------
+
+
+def _call_surrogate(fn: Callable[..., Any], inputs: dict) -> dict:
+    log_probs = torch.tensor(inputs["log_probs"], dtype=torch.float32, requires_grad=True)
+    # pi_old's log-probabilities and the advantages arrive attached to a graph, as when they
+    # are computed from a network's output: a loss that does not detach them sends gradient
+    # into them.
+    old_log_probs = torch.tensor(inputs["old_log_probs"], dtype=torch.float32,
+                                 requires_grad=True)
+    advantages = torch.tensor(inputs["advantages"], dtype=torch.float32, requires_grad=True)
+    loss = _scalar_loss(fn(log_probs * 1.0, old_log_probs * 1.0, advantages * 1.0,
+                           inputs["clip_range"]),
+                        "clipped_surrogate_loss", "B samples")
+    loss.backward()
+    grad = log_probs.grad if log_probs.grad is not None else torch.zeros_like(log_probs)
+    return {"loss": float(loss.detach()), "log_probs_grad": tensor_to_plain(grad),
+            "old_log_probs_leak": _leaked(old_log_probs), "advantages_leak": _leaked(advantages)}
+
+
+SurrogateFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, float], torch.Tensor]
+
+
+def _surrogate_slips() -> list[tuple[SurrogateFn, str]]:
+    """``(loss(lp, old, A, eps), explanation)`` for the usual slips; earlier ones are tried first
+    (where two slips give the same loss on a case, the one a student reaches first is named)."""
+
+    def pessimistic(rho: torch.Tensor, a: torch.Tensor, second: torch.Tensor,
+                    pick: Callable[..., torch.Tensor] = torch.minimum) -> torch.Tensor:
+        return -pick(rho * a, second).mean()
+
+    def ratio(lp: torch.Tensor, old: torch.Tensor) -> torch.Tensor:
+        return torch.exp(lp - old)
+
+    def band(eps: float) -> tuple[float, float]:
+        return 1.0 - eps, 1.0 + eps
+
+    return [
+        (lambda lp, old, a, eps: -pessimistic(ratio(lp, old), a,
+                                              torch.clamp(ratio(lp, old), *band(eps)) * a),
+         "the sign is flipped: the optimiser minimises, so the loss is minus the clipped "
+         "objective, -mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A))"),
+        (lambda lp, old, a, eps: -(torch.clamp(ratio(lp, old), *band(eps)) * a).mean(),
+         "you kept only the clipped term clip(rho, 1 - eps, 1 + eps) A: without the min with "
+         "rho A the objective also goes flat where the sample should still be pulled back "
+         "(A > 0 with rho < 1 - eps, A < 0 with rho > 1 + eps)"),
+        (lambda lp, old, a, eps: pessimistic(ratio(lp, old), a,
+                                             torch.clamp(ratio(lp, old), *band(eps)) * a,
+                                             torch.maximum),
+         "you took the max of the two terms: PPO takes the min, the pessimistic of the clipped "
+         "and unclipped objectives"),
+        (lambda lp, old, a, eps: -(ratio(lp, old) * a).mean(),
+         "the clip has no effect in your loss: that is the plain surrogate -mean(rho A)"),
+        (lambda lp, old, a, eps: pessimistic(ratio(lp, old), a,
+                                             ratio(lp, old) * torch.clamp(a, *band(eps))),
+         "you clipped the advantages instead of the ratio: clip rho = exp(log_probs - "
+         "old_log_probs) to [1 - eps, 1 + eps], then multiply by A"),
+        (lambda lp, old, a, eps: pessimistic(ratio(lp, old), a,
+                                             torch.clamp(ratio(lp, old) * a, *band(eps))),
+         "you clipped the product rho A instead of the ratio: clip rho alone to "
+         "[1 - eps, 1 + eps], then multiply by A"),
+        (lambda lp, old, a, eps: pessimistic(ratio(lp, old), a,
+                                             torch.clamp(ratio(lp, old), -eps, eps) * a),
+         "you clipped the ratio to [-eps, eps]: the band is [1 - eps, 1 + eps] around rho = 1"),
+        (lambda lp, old, a, eps: pessimistic(lp - old, a,
+                                             torch.clamp(lp - old, *band(eps)) * a),
+         "your ratio is the log-ratio log_probs - old_log_probs: the ratio is its "
+         "exponential, rho = exp(log_probs - old_log_probs)"),
+        (lambda lp, old, a, eps: pessimistic(torch.exp(old - lp), a,
+                                             torch.clamp(torch.exp(old - lp), *band(eps)) * a),
+         "your ratio is upside down: rho = pi_theta / pi_old = exp(log_probs - old_log_probs)"),
+        (lambda lp, old, a, eps: pessimistic(lp / old, a, torch.clamp(lp / old, *band(eps)) * a),
+         "you divided the log-probabilities: the ratio of the probabilities is "
+         "exp(log_probs - old_log_probs)"),
+        (lambda lp, old, a, eps: len(a) * clipped_surrogate_loss(lp, old, a, eps),
+         "you summed over the samples; take the mean"),
+    ]
+
+
+def _surrogate_slip(inputs: dict, expected: dict, got: dict) -> str | None:
+    """The explanation of the first slip whose loss and gradient are the student's (and not
+    the reference's) on this case."""
+    eps = float(inputs["clip_range"])
+    old = torch.tensor(inputs["old_log_probs"], dtype=torch.float64)
+    a = torch.tensor(inputs["advantages"], dtype=torch.float64)
+
+    def same(value: float, grad: np.ndarray, other: dict) -> bool:
+        return (math.isclose(value, other["loss"], rel_tol=1e-4, abs_tol=1e-5)
+                and np.allclose(grad, np.asarray(other["log_probs_grad"]["values"]),
+                                rtol=1e-4, atol=1e-6))
+
+    for slip, explanation in _surrogate_slips():
+        lp = torch.tensor(inputs["log_probs"], dtype=torch.float64, requires_grad=True)
+        loss = slip(lp, old, a, eps)
+        grad = torch.autograd.grad(loss, lp, allow_unused=True)[0]
+        grad_values = np.zeros(len(a)) if grad is None else grad.numpy()
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            continue
+        if not same(value, grad_values, expected) and same(value, grad_values, got):
+            if "summed" in explanation:
+                explanation = explanation.replace("the samples", f"the {len(a)} samples")
+            return explanation
+    return None
+
+
+def _compare_surrogate(case: Case, expected: dict, got: dict) -> str | None:
+    if got["old_log_probs_leak"]:
+        return ("gradient flows into old_log_probs: pi_old is the policy that collected the "
+                "data, a constant of this loss; use old_log_probs.detach()")
+    if got["advantages_leak"]:
+        return ("gradient flows into the advantages: A_t is a constant weight, so use "
+                "advantages.detach()")
+    message = compare_scalars("the loss", expected["loss"], got["loss"])
+    explanation = _surrogate_slip(case.inputs, expected, got)
+    if message is not None:
+        if explanation is not None:
+            return f"{message} ({explanation})"
+        hint = case.hint or ("rho = exp(log_probs - old_log_probs); loss = -mean(min(rho A, "
+                             "clip(rho, 1 - eps, 1 + eps) A))")
+        return f"{message}\n  hint:   {hint}"
+    gradient = _compare_gradient(expected["log_probs_grad"], got["log_probs_grad"],
+                                 "d loss / d log_probs")
+    if gradient is not None and explanation is not None:
+        return f"{gradient.split(':')[0]} ({explanation})"
+    return gradient
+
+
+def _surrogate_case(name: str, ratios: list[float], advantages: list[float],
+                    clip_range: float = 0.2, hint: str = "",
+                    old: list[float] | None = None) -> Case:
+    """Log-probabilities that give the ``ratios`` (well inside or outside the band)."""
+    old = old or [round(math.log(p), 4) for p in
+                  ([0.5, 0.3, 0.8, 0.6, 0.45, 0.2, 0.7, 0.35] * 4)[: len(ratios)]]
+    log_probs = [round(o + math.log(r), 4) for o, r in zip(old, ratios, strict=True)]
+    return Case(name, {"log_probs": log_probs, "old_log_probs": old, "advantages": advantages,
+                       "clip_range": clip_range}, hint)
+
+
+def _surrogate_cases() -> list[Case]:
+    return [
+        _surrogate_case("ratio 1 (the first minibatch of an update)", [1.0, 1.0, 1.0, 1.0],
+                        [1.0, -2.0, 0.5, 3.0],
+                        hint="at rho = 1 the loss is -mean(A) and its gradient is that of "
+                             "-mean(log_prob A)"),
+        _surrogate_case("A > 0: ratios inside the band and above it", [1.1, 1.5, 0.95, 2.0],
+                        [1.0, 2.0, 0.5, 1.5],
+                        hint="for A > 0 the objective is min(rho, 1 + eps) A"),
+        _surrogate_case("A < 0: ratios inside the band and below it", [0.9, 0.5, 1.05, 0.3],
+                        [-1.0, -2.0, -0.5, -1.5],
+                        hint="for A < 0 the objective is max(rho, 1 - eps) A"),
+        _surrogate_case("the pessimistic side: A > 0 with rho < 1 - eps, A < 0 with "
+                        "rho > 1 + eps", [0.5, 1.6, 0.6, 1.4], [2.0, -1.0, 1.0, -3.0],
+                        hint="there the unclipped term rho A is the smaller one and keeps "
+                             "its gradient"),
+        _surrogate_case("both signs, both sides, eps = 0.1", [0.7, 1.3, 1.05, 0.95, 1.25, 0.8],
+                        [1.0, 1.0, -2.0, 2.0, -1.0, -1.0], clip_range=0.1),
+        _surrogate_case("a wide band, eps = 0.5", [1.2, 1.8, 0.4, 0.8], [1.0, 2.0, -1.0, 0.5],
+                        clip_range=0.5),
+        _surrogate_case("zero advantages", [1.3, 0.7, 1.0], [0.0, 0.0, 0.0],
+                        hint="with A = 0 the loss and its gradient are 0"),
+        _surrogate_case("one sample", [1.5], [-2.0]),
+    ]
+
+
+def _surrogate_random(rng: np.random.Generator) -> list[Case]:
+    cases = []
+    for k in range(6):
+        b = int(rng.integers(1, 17))
+        eps = float(rng.choice([0.1, 0.2, 0.3]))
+        # log-ratios well away from the band's edges, where the gradient jumps
+        log_ratio = rng.uniform(-0.8, 0.8, size=b)
+        edge = np.minimum(np.abs(np.exp(log_ratio) - (1 - eps)),
+                          np.abs(np.exp(log_ratio) - (1 + eps)))
+        log_ratio = np.where(edge < 0.02, log_ratio + 0.05, log_ratio)
+        old = -rng.uniform(0.05, 2.0, size=b)
+        cases.append(Case(f"random batch {k + 1}", {
+            "log_probs": np.round(old + log_ratio, 4).tolist(),
+            "old_log_probs": np.round(old, 4).tolist(),
+            "advantages": np.round(rng.normal(scale=1.5, size=b), 3).tolist(),
+            "clip_range": eps}))
+    return cases
+
+
+# --- clipped_value_loss(values, old_values, returns, clip_range_vf) -> loss -----------------
+
+
+def _call_value_loss(fn: Callable[..., Any], inputs: dict) -> dict:
+    values = torch.tensor(inputs["values"], dtype=torch.float32, requires_grad=True)
+    old_values = torch.tensor(inputs["old_values"], dtype=torch.float32, requires_grad=True)
+    returns = torch.tensor(inputs["returns"], dtype=torch.float32, requires_grad=True)
+    loss = _scalar_loss(fn(values * 1.0, old_values * 1.0, returns * 1.0,
+                           inputs["clip_range_vf"]),
+                        "clipped_value_loss", "B states")
+    loss.backward()
+    grad = values.grad if values.grad is not None else torch.zeros_like(values)
+    return {"loss": float(loss.detach()), "values_grad": tensor_to_plain(grad),
+            "old_values_leak": _leaked(old_values), "returns_leak": _leaked(returns)}
+
+
+def _value_mistakes(inputs: dict) -> list[tuple[float, str]]:
+    v, old, r = (np.asarray(inputs[k], dtype=float) for k in ("values", "old_values", "returns"))
+    eps = float(inputs["clip_range_vf"])
+    squared = (v - r) ** 2
+    clipped = (old + np.clip(v - old, -eps, eps) - r) ** 2
+    b = len(v)
+    right = float(np.maximum(squared, clipped).mean()) if eps > 0 else float(squared.mean())
+    mistakes = []
+    if eps == 0:
+        mistakes.append((float(np.maximum(squared, (old - r) ** 2).mean()),
+                         "clip_range_vf = 0 means no value clipping (the plain mean((V - R)^2)); "
+                         "you clipped to a band of width 0 around V_old"))
+    else:
+        mistakes += [
+            (float(squared.mean()),
+             "that is the unclipped loss mean((V - R)^2), though clip_range_vf > 0 (clipping V "
+             "around the returns R instead of around V_old gives exactly this too, since "
+             "|clip(V - R)| <= |V - R|)"),
+            (float(np.minimum(squared, clipped).mean()),
+             "you took the min of the two errors: the clipped value loss takes the max, the "
+             "pessimistic one, as the policy's clip takes the min of the objectives"),
+            (float(clipped.mean()),
+             "you kept only the clipped error: take the max of (V - R)^2 and the clipped error, "
+             "so that a value far from R keeps its gradient"),
+            (float(np.maximum(squared, (np.clip(v - old, -eps, eps) - r) ** 2).mean()),
+             "the clipped value is V_old + clip(V - V_old, -eps_v, eps_v): you left out V_old"),
+            (float(np.maximum(squared, (np.clip(v, -eps, eps) - r) ** 2).mean()),
+             "you clipped V itself to [-eps_v, eps_v]: clip its change V - V_old and add V_old"),
+        ]
+    mistakes += [
+        (0.5 * right, "you halved the loss: this course's value loss is mean((V - R)^2), "
+                      "without the 1/2"),
+        (b * right, f"you summed over the {b} states; take the mean"),
+        (math.sqrt(right), "that is the root of the mean squared error; the loss is the mean "
+                           "squared error itself"),
+    ]
+    return mistakes
+
+
+def _compare_value_loss(case: Case, expected: dict, got: dict) -> str | None:
+    if got["returns_leak"]:
+        return ("gradient flows into the returns: the value target R_t is a constant, so use "
+                "returns.detach()")
+    if got["old_values_leak"]:
+        return ("gradient flows into old_values: V_old is the critic that saw the rollout, a "
+                "constant; use old_values.detach()")
+    message = compare_scalars("the loss", expected["loss"], got["loss"])
+    if message is not None:
+        explanation = _first_matching(got["loss"], expected["loss"],
+                                      _value_mistakes(case.inputs))
+        if explanation is not None:
+            return f"{message} ({explanation})"
+        hint = case.hint or ("mean((V - R)^2), or with clip_range_vf > 0 mean(max((V - R)^2, "
+                             "(V_old + clip(V - V_old, -eps_v, eps_v) - R)^2))")
+        return f"{message}\n  hint:   {hint}"
+    return _compare_gradient(expected["values_grad"], got["values_grad"], "d loss / d V")
+
+
+def _value_case(name: str, values: list, old_values: list, returns: list, clip_range_vf: float,
+                hint: str = "") -> Case:
+    return Case(name, {"values": values, "old_values": old_values, "returns": returns,
+                       "clip_range_vf": clip_range_vf}, hint)
+
+
+def _value_loss_cases() -> list[Case]:
+    old = [1.0, 1.0, 1.0, 1.0]
+    return [
+        _value_case("clip_range_vf = 0: no clipping", [2.0, 0.0, 1.5, 3.0], old,
+                    [3.0, 1.0, 0.0, 2.0], 0.0, "with clip_range_vf = 0: mean((V - R)^2)"),
+        _value_case("values within eps_v of the old ones: nothing is clipped",
+                    [1.1, 0.95, 1.05, 0.9], old, [3.0, -1.0, 0.0, 2.0], 0.2),
+        _value_case("values moved past eps_v, two towards the returns, two away from them",
+                    [1.8, 0.2, 1.6, 0.5], old, [3.0, -1.0, -1.0, 3.0], 0.2,
+                    "towards R the clipped value stopped short, so its error is the larger; "
+                    "away from R the unclipped error is the larger"),
+        _value_case("values moved past eps_v towards the returns", [1.8, 0.2, 1.6, 0.5], old,
+                    [3.0, -1.0, 2.0, 0.0], 0.2),
+        _value_case("values moved past eps_v away from the returns", [1.8, 0.2, 1.6, 0.5], old,
+                    [0.0, 2.0, -1.0, 3.0], 0.2),
+        _value_case("mixed, eps_v = 0.5", [2.0, 0.0, 1.05, -1.0, 3.0],
+                    [1.0, 1.0, 1.0, 0.0, 2.0], [3.0, 1.0, 0.0, 1.0, 2.2], 0.5),
+        _value_case("one state", [4.0], [2.0], [5.0], 1.0),
+        _value_case("clip_range_vf = 0 with values far from the old ones", [5.0, -3.0],
+                    [0.0, 0.0], [1.0, 1.0], 0.0),
+    ]
+
+
+def _value_loss_random(rng: np.random.Generator) -> list[Case]:
+    cases = []
+    for k in range(6):
+        b = int(rng.integers(1, 17))
+        eps = float(rng.choice([0.0, 0.1, 0.2, 1.0]))
+        old = rng.normal(scale=2.0, size=b)
+        change = rng.normal(scale=0.5, size=b)
+        if eps > 0:  # keep |V - V_old| away from eps, where the gradient jumps
+            change = np.where(np.abs(np.abs(change) - eps) < 0.02, change * 1.2, change)
+        cases.append(_value_case(f"random batch {k + 1}", np.round(old + change, 4).tolist(),
+                                 np.round(old, 4).tolist(),
+                                 np.round(old + rng.normal(scale=2.0, size=b), 4).tolist(), eps))
+    return cases
+
+
+# --- ppo_update(model, optimizer, rollout, config) -> metrics -------------------------------
+
+UPDATE_ENV = "CartPole-v1"
+METRICS = ("approx_kl", "clip_fraction")
+
+
+def _update_with(shuffle: str = "each epoch", use_valid: bool = True,
+                 normalize: str = "minibatch", old_policy: str = "rollout",
+                 clip_grad: bool = True, zero_grad: bool = True, value_clip: bool = True,
+                 entropy_sign: float = -1.0, value_weight: bool = True,
+                 truncation_terminal: bool = False, skip_single: bool = True,
+                 kl: str = "schulman") -> Callable[..., dict[str, float]]:
+    """``ppo_update`` with the slips the check recognises, each behind a switch.
+
+    With the defaults it computes what ``rlcourse.algos.ppo.ppo_update`` computes (the tests
+    check it). ``shuffle``: "each epoch", "once" or "never"; ``normalize``: "minibatch",
+    "rollout", "never" or "always" (ignores ``config.normalize_advantage``); ``old_policy``:
+    "rollout" or "current" (pi_old recomputed from the network being trained); ``kl``:
+    "schulman" (``E[(rho - 1) - log rho]``) or "naive" (``E[-log rho]``).
+    """
+
+    def update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout,
+               config: PPOConfig) -> dict[str, float]:
+        steps, envs = rollout.rewards.shape
+        valid_rows = rollout.valid if use_valid else torch.ones_like(rollout.valid)
+        terminated = (rollout.terminated | rollout.truncated if truncation_terminal
+                      else rollout.terminated)
+        flat_obs = rollout.obs.reshape((steps + 1) * envs, -1)
+        actions = rollout.actions.reshape(steps * envs, *rollout.actions.shape[2:])
+        with torch.no_grad():
+            distribution, old_values = model(flat_obs[: steps * envs])
+            old_log_probs = distribution.log_prob(actions)
+            values = torch.cat([old_values, model.value(flat_obs[steps * envs:])])
+        values = values.reshape(steps + 1, envs)
+        advantages = generalized_advantages(rollout.rewards, values, terminated,
+                                            rollout.truncated, config.gamma, config.gae_lambda,
+                                            valid_rows)
+        returns = advantages + values[:-1]
+        valid = valid_rows.reshape(-1)
+        batch_obs = flat_obs[: steps * envs][valid]
+        batch_actions, batch_old_log_probs = actions[valid], old_log_probs[valid]
+        batch_advantages = advantages.reshape(-1)[valid]
+        batch_returns = returns.reshape(-1)[valid]
+        batch_old_values = values[:-1].reshape(-1)[valid]
+        per_minibatch = {"minibatch": config.normalize_advantage, "rollout": False,
+                         "never": False, "always": True}[normalize]
+        if normalize == "rollout" and config.normalize_advantage and len(batch_advantages) > 1:
+            batch_advantages = ((batch_advantages - batch_advantages.mean())
+                                / (batch_advantages.std() + 1e-8))
+        size = len(batch_obs)
+        once = torch.randperm(size) if shuffle == "once" else None
+        sums = {key: 0.0 for key in METRICS}
+        minibatches = 0
+        for _ in range(config.n_epochs):
+            sums = {key: 0.0 for key in METRICS}
+            minibatches = 0
+            order = {"each epoch": lambda: torch.randperm(size), "once": lambda: once,
+                     "never": lambda: torch.arange(size)}[shuffle]()
+            for start in range(0, size, config.batch_size):
+                index = order[start:start + config.batch_size]
+                if len(index) < 2 and skip_single:
+                    continue
+                distribution, new_values = model(batch_obs[index])
+                log_probs = distribution.log_prob(batch_actions[index])
+                old = log_probs.detach() if old_policy == "current" else batch_old_log_probs[index]
+                minibatch_advantages = batch_advantages[index]
+                if per_minibatch:
+                    minibatch_advantages = ((minibatch_advantages - minibatch_advantages.mean())
+                                            / (minibatch_advantages.std() + 1e-8))
+                policy_loss = clipped_surrogate_loss(log_probs, old, minibatch_advantages,
+                                                     config.clip_range)
+                value_loss = clipped_value_loss(new_values, batch_old_values[index],
+                                                batch_returns[index],
+                                                config.clip_range_vf if value_clip else 0.0)
+                entropy = distribution.entropy().mean()
+                loss = (policy_loss + (config.vf_coef if value_weight else 1.0) * value_loss
+                        + entropy_sign * config.ent_coef * entropy)
+                if zero_grad:
+                    optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if clip_grad and config.max_grad_norm > 0:
+                    nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
+                optimizer.step()
+                with torch.no_grad():
+                    log_ratio = log_probs - old
+                    sums["approx_kl"] += float(
+                        (-log_ratio).mean() if kl == "naive"
+                        else ((log_ratio.exp() - 1) - log_ratio).mean())
+                    sums["clip_fraction"] += float(((log_ratio.exp() - 1).abs()
+                                                    > config.clip_range).float().mean())
+                minibatches += 1
+        metrics = {key: value / max(minibatches, 1) for key, value in sums.items()}
+        metrics["explained_variance"] = explained_variance(batch_old_values, batch_returns)
+        return metrics
+
+    return update
+
+
+def _number(metrics: dict, key: str) -> float:
+    value = metrics.get(key)
+    if isinstance(value, torch.Tensor) and value.numel() == 1:
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise WrongOutput(f"metrics[{key!r}] should be a number (a float), got "
+                          f"{type(value).__name__}")
+    return float(value)
+
+
+@torch_threads(1)  # tiny networks: as in ``train``, one thread is fastest (and never waits)
+def _call_ppo_update(fn: Callable[..., Any], inputs: dict) -> dict:
+    """Run ``fn`` for a few updates from a fixed seed, as the trainer would; plain results.
+
+    The model, its Adam optimiser, the vector env and the rollouts are built as
+    ``rlcourse.algos.ppo.train`` builds them; the gradient of every optimiser step, the
+    metrics and the final parameters come back as numbers.
+    """
+    config = PPOConfig(env_id=UPDATE_ENV, **inputs["config"])
+    seed_everything(inputs["seed"])
+    envs = make_vector_env(UPDATE_ENV, config.num_envs,
+                           {"max_episode_steps": inputs["time_limit"]})
+    stepper = VectorStepper(envs, inputs["seed"], obs_dtype=np.float32)
+    try:
+        spec = ActorCriticSpec(policy_spec_for(envs.single_observation_space,
+                                               envs.single_action_space, config.hidden_sizes,
+                                               config.activation),
+                               config.shared_trunk, list(config.value_hidden_sizes))
+        model = ActorCritic(spec)
+        optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, eps=1e-5)
+        parameters = list(model.parameters())
+        updates = []
+        for _ in range(inputs["updates"]):
+            rollout = collect_rollout(stepper, model, config.n_steps, envs.single_action_space)
+            grads: list[list[float]] = []
+
+            def hook(opt: Any, args: Any, kwargs: Any, grads: list = grads) -> None:
+                grads.append(_flat([p.grad if p.grad is not None else torch.zeros_like(p)
+                                    for p in parameters]))
+
+            handle = optimizer.register_step_pre_hook(hook)
+            try:
+                with warnings.catch_warnings():
+                    # The explained variance of a tiny rollout may be NaN (and torch warns).
+                    warnings.simplefilter("ignore", UserWarning)
+                    metrics = fn(model, optimizer, rollout, config)
+            finally:
+                handle.remove()
+            if not isinstance(metrics, dict):
+                raise WrongOutput(f"ppo_update should return a dict of metrics (the trainer "
+                                  f"logs it), got {type(metrics).__name__}")
+            missing = [key for key in METRICS if key not in metrics]
+            if missing:
+                raise WrongOutput(f"the metrics should hold {' and '.join(map(repr, METRICS))} "
+                                  f"(the trainer logs them); yours lack {missing[0]!r}")
+            if not all(bool(torch.isfinite(p).all()) for p in parameters):
+                raise WrongOutput(_not_finite(len(updates) + 1, rollout, config))
+            updates.append({"grads": grads,
+                            "metrics": {key: _number(metrics, key) for key in METRICS},
+                            "transitions": int(rollout.valid.sum()),
+                            "truncated": int(rollout.truncated.sum()),
+                            "terminated": int(rollout.terminated.sum())})
+    finally:
+        stepper.close()
+    return {"updates": updates, "parameters": _flat(model.parameters())}
+
+
+def _not_finite(update: int, rollout: Rollout, config: PPOConfig) -> str:
+    message = f"after update {update} the parameters hold NaN or inf"
+    size = int(rollout.valid.sum())
+    if size % config.batch_size == 1 and config.normalize_advantage:
+        return (f"{message}: the M = {size} valid transitions leave a last minibatch of one, "
+                "whose standardised advantage divides by a std of NaN; skip minibatches of "
+                "fewer than 2 transitions")
+    return f"{message}: look for a division by a zero (or NaN) spread, or a log of 0"
+
+
+def _update_variants(inputs: dict) -> list[tuple[Callable[..., Any], str]]:
+    """``(update, explanation)``: the update with one typical slip each."""
+    config = inputs["config"]
+    normalized = config.get("normalize_advantage", True)
+    variants = [
+        (_update_with(shuffle="never"),
+         "the minibatches were not shuffled: draw order = torch.randperm(M) at the start of "
+         "every epoch and take minibatch order[start:start + batch_size]"),
+        (_update_with(shuffle="once"),
+         "the order was shuffled once and reused by every epoch: draw a new torch.randperm(M) "
+         "for each epoch"),
+        (_update_with(use_valid=False),
+         "the reset-only rows (Rollout.valid False) were used as transitions: keep only the "
+         "valid rows (and pass valid to generalized_advantages)"),
+        (_update_with(old_policy="current"),
+         "pi_old was the network being trained: the old log-probabilities come from the "
+         "network that collected the rollout, computed once under torch.no_grad() before the "
+         "first epoch (as it is, rho = 1 at every step and the clip never acts)"),
+        (_update_with(truncation_terminal=True),
+         "truncated steps were treated as terminal: pass rollout.terminated and "
+         "rollout.truncated to generalized_advantages as they are"),
+        (_update_with(clip_grad=False),
+         "the gradient was not clipped: call torch.nn.utils.clip_grad_norm_(model.parameters(), "
+         "config.max_grad_norm) between backward() and step()"),
+        (_update_with(zero_grad=False),
+         "the gradients of earlier minibatches were still in .grad: call "
+         "optimizer.zero_grad() before every loss.backward()"),
+        (_update_with(entropy_sign=1.0),
+         "the entropy term has the wrong sign: the loss subtracts ent_coef * mean(H)"),
+        (_update_with(value_weight=False), "the value loss is missing its weight config.vf_coef"),
+        (_update_with(value_clip=False),
+         "config.clip_range_vf was not passed to the value loss"),
+        (_update_with(skip_single=False),
+         "a minibatch of one transition was used: skip minibatches of fewer than 2 "
+         "(one advantage has no spread to standardise)"),
+    ]
+    if normalized:
+        variants += [
+            (_update_with(normalize="rollout"),
+             "the advantages were standardised over the whole rollout: standardise each "
+             "minibatch's advantages, (A - mean) / (std + 1e-8), right before its loss"),
+            (_update_with(normalize="never"),
+             "the advantages were not standardised although config.normalize_advantage is "
+             "True: (A - mean) / (std + 1e-8) over each minibatch"),
+        ]
+    else:
+        variants.append((_update_with(normalize="always"),
+                         "the advantages were standardised although "
+                         "config.normalize_advantage is False"))
+    if config.get("max_grad_norm", 0.5) == 0:
+        variants = [v for v in variants if "clip_grad_norm_" not in v[1]]
+    if config.get("clip_range_vf", 0.0) == 0:
+        variants = [v for v in variants if "clip_range_vf" not in v[1]]
+    if config.get("ent_coef", 0.0) == 0:
+        variants = [v for v in variants if "entropy" not in v[1]]
+    return variants
+
+
+def _same_run(a: dict, b: dict, upto: int, metrics: bool) -> bool:
+    """Whether two records agree on update ``upto`` (step count and every gradient, and the
+    metrics when asked) after agreeing on the parameters it started from."""
+    x, y = a["updates"][upto], b["updates"][upto]
+    if len(x["grads"]) != len(y["grads"]):
+        return False
+    if not all(_close(g, h) for g, h in zip(x["grads"], y["grads"], strict=True)):
+        return False
+    return not metrics or all(math.isclose(x["metrics"][k], y["metrics"][k], rel_tol=1e-3,
+                                           abs_tol=1e-6) for k in METRICS)
+
+
+def _metric_message(want: dict, have: dict) -> str | None:
+    for key, what in (("approx_kl", "the mean over the last epoch's minibatches of "
+                                    "mean((rho - 1) - log rho), from each minibatch's "
+                                    "log-probabilities before its step"),
+                      ("clip_fraction", "the mean over the last epoch's minibatches of the "
+                                        "share of |rho - 1| > clip_range")):
+        if not math.isclose(want[key], have[key], rel_tol=1e-3, abs_tol=1e-6):
+            return (f"metrics[{key!r}] should be {want[key]:.4g}, you returned "
+                    f"{have[key]:.4g}: it is {what}")
+    return None
+
+
+def _diagnose_update(case: Case, expected: dict, got: dict, index: int) -> str:
+    want, have = expected["updates"][index], got["updates"][index]
+    where = f"update {index + 1}"
+    grads_agree = len(want["grads"]) == len(have["grads"]) and all(
+        _close(g, h) for g, h in zip(want["grads"], have["grads"], strict=True))
+    # A slip reproduces the student's whole run (the rollouts follow the parameters), so a
+    # variant's record at this update is the student's exactly when it is the same slip.
+    for update, explanation in _update_variants(case.inputs):
+        try:
+            variant = _call_ppo_update(update, {**case.inputs, "updates": index + 1})
+        except WrongOutput:  # this slip makes NaNs on this case: the student's did not
+            continue
+        if (not _same_run(variant, expected, index, metrics=True)
+                and _same_run(variant, got, index, metrics=grads_agree)):
+            return f"{where}: {explanation}"
+    if grads_agree:
+        message = _metric_message(want["metrics"], have["metrics"])
+        if message is not None:
+            naive = _call_ppo_update(_update_with(kl="naive"),
+                                     {**case.inputs, "updates": index + 1})["updates"][index]
+            if math.isclose(naive["metrics"]["approx_kl"], have["metrics"]["approx_kl"],
+                            rel_tol=1e-3, abs_tol=1e-6):
+                message += (" (yours is mean(-log rho), an estimator with a higher variance "
+                            "that can even be negative)")
+            return f"{where}: {message}"
+    if len(have["grads"]) != len(want["grads"]):
+        n, m = case.inputs["config"]["n_epochs"], want["transitions"]
+        return (f"{where}: optimizer.step() was called {len(have['grads'])} times; the "
+                f"trainer's update steps {len(want['grads'])} times, once per minibatch: "
+                f"{n} epoch(s) over the M = {m} valid transitions in minibatches of "
+                f"config.batch_size, a last one of fewer than 2 skipped")
+    step = next(k for k, (g, h) in enumerate(zip(want["grads"], have["grads"], strict=True))
+                if not _close(h, g))
+    at = f"{where}, optimiser step {step + 1}: the gradient differs from the trainer's"
+    scale = _scale_of(have["grads"][step], want["grads"][step])
+    if scale is not None and math.isclose(scale, -1.0, rel_tol=1e-2):
+        return (f"{at}: it has the opposite sign (the loss is minus the clipped objective, "
+                "plus c_v times the value loss, minus c_H times the entropy)")
+    return (f"{at} ({_first_difference(have['grads'][step], want['grads'][step], 'grad')}). "
+            "Check, in order: pi_old's log-probabilities and V_old of the rollout under "
+            "torch.no_grad(), GAE with valid, R = A + V_old, only the valid rows, a new "
+            "torch.randperm(M) each epoch, standardised minibatch advantages, your two "
+            "losses, zero_grad, clipping, step")
+
+
+def _compare_ppo_update(case: Case, expected: dict, got: dict) -> str | None:
+    for index in range(len(expected["updates"])):
+        if not _same_run(expected, got, index, metrics=True):
+            return _diagnose_update(case, expected, got, index)
+    if not _close(got["parameters"], expected["parameters"]):
+        return ("the final parameters differ from the trainer's "
+                f"({_first_difference(got['parameters'], expected['parameters'], 'theta')}): "
+                "change them only through the optimiser's steps")
+    return None
+
+
+def _update_case(name: str, seed: int, time_limit: int = 500, updates: int = 3,
+                 **config: Any) -> Case:
+    settings = {"num_envs": 4, "n_steps": 16, "n_epochs": 3, "batch_size": 16,
+                "hidden_sizes": [16], "value_hidden_sizes": [16], "gamma": 0.99,
+                "gae_lambda": 0.95, "learning_rate": 1e-2, **config}
+    return Case(name, {"seed": seed, "time_limit": time_limit, "updates": updates,
+                       "config": settings})
+
+
+def _ppo_update_cases() -> list[Case]:
+    return [
+        _update_case("4 environments, 16 steps, 3 epochs of minibatches of 16", 0),
+        _update_case("a time limit of 12 steps: truncations, terminations and reset rows", 1,
+                     time_limit=12),
+        _update_case("value clipping (clip_range_vf = 0.2) and an entropy bonus", 2,
+                     clip_range_vf=0.2, ent_coef=0.05, time_limit=15),
+        _update_case("advantages not standardised, 5 epochs, step size 3e-2", 3,
+                     normalize_advantage=False, n_epochs=5, learning_rate=3e-2,
+                     time_limit=20),
+        _update_case("a shared trunk, clip_range 0.1, minibatches of 10", 4, shared_trunk=True,
+                     clip_range=0.1, batch_size=10, time_limit=18),
+        _update_case("one environment, no gradient clipping, gamma = 1", 5, num_envs=1,
+                     n_steps=24, batch_size=8, max_grad_norm=0.0, gamma=1.0, time_limit=30),
+        _update_case("one epoch, one minibatch of the whole rollout", 6, n_epochs=1,
+                     batch_size=64, time_limit=10),
+        _update_case("21 transitions in minibatches of 10: the last, of one, is skipped", 0,
+                     num_envs=3, n_steps=7, batch_size=10),
+    ]
+
+
+def _ppo_update_random(rng: np.random.Generator) -> list[Case]:
+    cases = []
+    for k in range(3):
+        cases.append(_update_case(
+            f"random settings {k + 1}", int(rng.integers(0, 2**31)),
+            time_limit=int(rng.choice([8, 15, 500])), num_envs=int(rng.integers(1, 5)),
+            n_steps=int(rng.integers(8, 25)), n_epochs=int(rng.integers(1, 5)),
+            batch_size=int(rng.choice([6, 8, 16, 32])),
+            gae_lambda=float(rng.choice([0.0, 0.9, 1.0])),
+            clip_range=float(rng.choice([0.1, 0.2, 0.3])),
+            clip_range_vf=float(rng.choice([0.0, 0.2])),
+            ent_coef=float(rng.choice([0.0, 0.01])),
+            normalize_advantage=bool(rng.random() < 0.7),
+            shared_trunk=bool(rng.random() < 0.3)))
+    return cases
+
+
+# --- conceptual questions ------------------------------------------------------------------
+
+QUESTIONS = [
+    multiple_choice(
+        "q_clip_gradient_positive", LESSON, "c",
+        {"a": "the minimum picks clip(rho) A = 1.2 A here, a constant in theta: the gradient "
+              "of rho A is what the unclipped surrogate would follow",
+         "b": "1.2 A is a number that does not depend on theta, so its gradient is zero, not "
+              "a scaled-down push",
+         "d": "the clip does not reverse the update: once rho leaves the band on the side "
+              "that A favours, the sample simply stops pulling"}),
+    multiple_choice(
+        "q_clip_gradient_negative", LESSON, "a",
+        {"b": "for A < 0 the objective is max(rho, 1 - eps) A: at rho = 1.5 the term rho A = "
+              "-1.5 |A| is the smaller one, so the min keeps it, with its gradient; the clip "
+              "only removes the incentive to move further in the direction A favours",
+         "c": "rho A and clip(rho) A = 1.2 A differ here (-1.5 |A| against -1.2 |A|): the min "
+              "picks the unclipped one, whose gradient is not zero"}),
+    numeric_answer(
+        "q_surrogate_value", LESSON, -2.2 / 3, 1e-3,
+        "take min(rho A, clip(rho, 0.8, 1.2) A) for each sample, average, and return minus "
+        "that mean (the loss)",
+        {2.2 / 3: "that is the clipped objective; the loss is its negative",
+         -1.1: "that took the max of the two terms for each sample; PPO takes the min",
+         -3.1 / 3: "that is the unclipped surrogate -mean(rho A)",
+         -0.8: "that kept only the clipped term clip(rho) A",
+         -2.2: "that summed the three samples; the loss is a mean"}),
+    multiple_choice(
+        "q_approx_kl", LESSON, "a",
+        {"b": "the actions were sampled from pi_old, so the average is over pi_old: "
+              "E_old[rho - 1] = 0 and E_old[-log rho] = KL(pi_old || pi_theta), not the "
+              "reverse direction",
+         "c": "the clip fraction counts the samples with |rho - 1| > eps; the estimator "
+              "(rho - 1) - log rho measures how far the two distributions are apart",
+         "d": "(rho - 1) - log rho >= 0 for every rho > 0, with equality only at rho = 1: it "
+              "is never negative, and it is exactly 0 before the first step of an update"}),
+]
+
+
+EXERCISES = [
+    Exercise("clipped_surrogate_loss", LESSON, clipped_surrogate_loss, _call_surrogate,
+             _compare_surrogate, _surrogate_cases, _surrogate_random),
+    Exercise("clipped_value_loss", LESSON, clipped_value_loss, _call_value_loss,
+             _compare_value_loss, _value_loss_cases, _value_loss_random),
+    Exercise("ppo_update", LESSON, ppo_update, _call_ppo_update, _compare_ppo_update,
+             _ppo_update_cases, _ppo_update_random),
+    *QUESTIONS,
+]

@@ -1,0 +1,347 @@
+"""Lesson 08's exercises: the references and independent solutions pass, and for every exercise
+at least three typical wrong implementations fail the visible check with their own diagnosis
+and lose points with the grader's own judging code."""
+
+import numpy as np
+import pytest
+import torch
+from exercise_checking import (
+    assert_blank_says_not_implemented,
+    assert_diagnosed,
+    grader_score,
+    report,
+)
+
+from rlcourse.algos import ppo
+from rlcourse.exercises import exercises_for_lesson, get_exercise, run_check
+from rlcourse.exercises.check import PASSED
+from rlcourse.exercises.lesson08 import _call_ppo_update, _update_with
+
+LESSON = "08_ppo"
+NAMES = [e.name for e in exercises_for_lesson(LESSON)]
+
+
+# --- independent solutions, as a student would write them, with flags for the usual slips ----
+
+def make_surrogate(sign=-1.0, pick="min", clipped="ratio", ratio="exp", detach_old=True,
+                   keep_unclipped=True, reduce="mean"):
+    def clipped_surrogate_loss(log_probs, old_log_probs, advantages, clip_range):
+        old = old_log_probs.detach() if detach_old else old_log_probs
+        a = advantages.detach()
+        rho = {"exp": lambda: torch.exp(log_probs - old),
+               "log": lambda: log_probs - old,
+               "divide": lambda: log_probs / old,
+               "inverse": lambda: torch.exp(old - log_probs)}[ratio]()
+        low, high = 1 - clip_range, 1 + clip_range
+        second = {"ratio": lambda: torch.clamp(rho, low, high) * a,
+                  "advantage": lambda: rho * torch.clamp(a, low, high),
+                  "product": lambda: torch.clamp(rho * a, low, high),
+                  "band": lambda: torch.clamp(rho, -clip_range, clip_range) * a}[clipped]()
+        chosen = (getattr(torch, "minimum" if pick == "min" else "maximum")(rho * a, second)
+                  if keep_unclipped else second)
+        return sign * getattr(torch, reduce)(chosen)
+    return clipped_surrogate_loss
+
+
+def make_value_loss(pick="max", around="old", zero_is_off=True, factor=1.0, reduce="mean",
+                    keep_unclipped=True, detach_returns=True):
+    def clipped_value_loss(values, old_values, returns, clip_range_vf):
+        r = returns.detach() if detach_returns else returns
+        old = old_values.detach()
+        squared = (values - r) ** 2
+        if clip_range_vf == 0 and zero_is_off:
+            return factor * getattr(torch, reduce)(squared)
+        centre = {"old": old, "returns": r}[around]
+        clipped_values = centre + torch.clamp(values - centre, -clip_range_vf, clip_range_vf)
+        clipped = (clipped_values - r) ** 2
+        if not keep_unclipped:
+            chosen = clipped
+        else:
+            chosen = torch.max(squared, clipped) if pick == "max" else torch.min(squared, clipped)
+        return factor * getattr(torch, reduce)(chosen)
+    return clipped_value_loss
+
+
+def make_update(shuffle="each epoch", use_valid=True, normalize="minibatch", recompute_old=False,
+                clip=True, zero_grad=True, skip_single=True, kl="schulman"):
+    """A student's PPO update (about 35 lines); each flag plants one typical mistake."""
+    surrogate, value_loss = make_surrogate(), make_value_loss()
+
+    def ppo_update(model, optimizer, rollout, config):
+        steps, envs = rollout.rewards.shape
+        obs = rollout.obs.reshape((steps + 1) * envs, -1)
+        actions = rollout.actions.reshape(-1)
+        valid = rollout.valid if use_valid else torch.ones_like(rollout.valid)
+        with torch.no_grad():
+            distribution, old_values = model(obs[: steps * envs])
+            old_log_probs = distribution.log_prob(actions)
+            last = model.value(obs[steps * envs:])
+        values = torch.cat([old_values, last]).reshape(steps + 1, envs)
+        from rlcourse.advantages import generalized_advantages
+        advantages = generalized_advantages(rollout.rewards, values, rollout.terminated,
+                                            rollout.truncated, config.gamma, config.gae_lambda,
+                                            valid)
+        returns = advantages + values[:-1]
+        keep = valid.reshape(-1)
+        o, act = obs[: steps * envs][keep], actions[keep]
+        old_lp, old_v = old_log_probs[keep], old_values[keep]
+        adv, ret = advantages.reshape(-1)[keep], returns.reshape(-1)[keep]
+        if normalize == "rollout":
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        m = len(o)
+        fixed = torch.randperm(m) if shuffle == "once" else None
+        kls, clips = [], []
+        for _ in range(config.n_epochs):
+            order = {"each epoch": lambda: torch.randperm(m), "once": lambda: fixed,
+                     "never": lambda: torch.arange(m)}[shuffle]()
+            kls, clips = [], []
+            for start in range(0, m, config.batch_size):
+                idx = order[start:start + config.batch_size]
+                if skip_single and len(idx) < 2:
+                    continue
+                dist, v = model(o[idx])
+                lp = dist.log_prob(act[idx])
+                pi_old = lp.detach() if recompute_old else old_lp[idx]
+                a = adv[idx]
+                if normalize == "minibatch" and config.normalize_advantage:
+                    a = (a - a.mean()) / (a.std() + 1e-8)
+                loss = (surrogate(lp, pi_old, a, config.clip_range)
+                        + config.vf_coef * value_loss(v, old_v[idx], ret[idx],
+                                                      config.clip_range_vf)
+                        - config.ent_coef * dist.entropy().mean())
+                if zero_grad:
+                    optimizer.zero_grad()
+                loss.backward()
+                if clip and config.max_grad_norm > 0:
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
+                optimizer.step()
+                with torch.no_grad():
+                    log_ratio = lp - pi_old
+                    kls.append((-log_ratio if kl == "naive"
+                                else log_ratio.exp() - 1 - log_ratio).mean().item())
+                    clips.append(((log_ratio.exp() - 1).abs() > config.clip_range)
+                                 .float().mean().item())
+        return {"approx_kl": float(np.mean(kls)) if kls else 0.0,
+                "clip_fraction": float(np.mean(clips)) if clips else 0.0}
+
+    return ppo_update
+
+
+# --- every exercise --------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", NAMES)
+def test_references_pass_fixed_and_random_cases(name):
+    exercise = get_exercise(name)
+    cases = exercise.cases() + exercise.random_cases(np.random.default_rng(0))
+    results = run_check(exercise, exercise.reference, cases)
+    assert [r.message for r in results if r.status != PASSED] == []
+
+
+def test_lesson_has_the_issue_s_exercises():
+    assert {"clipped_surrogate_loss", "clipped_value_loss", "ppo_update"} <= set(NAMES)
+    assert sum(name.startswith("q_") for name in NAMES) >= 3
+
+
+@pytest.mark.parametrize("name, fn", [
+    ("clipped_surrogate_loss", make_surrogate()),
+    ("clipped_value_loss", make_value_loss()),
+    ("ppo_update", make_update()),
+])
+def test_independent_solutions_pass_with_full_marks(name, fn):
+    assert report(name, fn).startswith("✓")
+    assert grader_score(name, fn, seed=1) == 1.0
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_blank_says_not_implemented(name):
+    assert_blank_says_not_implemented(name)
+
+
+# --- clipped_surrogate_loss ------------------------------------------------------------------
+
+def test_surrogate_cases_hold_both_signs_both_sides_of_the_band_and_one_sample():
+    cases = get_exercise("clipped_surrogate_loss").cases()
+    sides = set()
+    for case in cases:
+        eps = case.inputs["clip_range"]
+        for lp, old, a in zip(case.inputs["log_probs"], case.inputs["old_log_probs"],
+                              case.inputs["advantages"], strict=True):
+            rho = np.exp(lp - old)
+            sides.add((np.sign(a), "above" if rho > 1 + eps else "below" if rho < 1 - eps
+                       else "inside"))
+    assert {(s, w) for s in (1.0, -1.0) for w in ("above", "below", "inside")} <= sides
+    assert any(len(c.inputs["advantages"]) == 1 for c in cases)
+
+
+@pytest.mark.parametrize("fn, phrases", [
+    (make_surrogate(sign=1.0), ["the sign is flipped"]),
+    (make_surrogate(pick="max"), ["you took the max"]),
+    (make_surrogate(clipped="advantage"), ["clipped the advantages instead of the ratio"]),
+    (make_surrogate(clipped="product"), ["clipped the product"]),
+    (make_surrogate(clipped="band"), ["[-eps, eps]"]),
+    (make_surrogate(keep_unclipped=False), ["only the clipped term"]),
+    (make_surrogate(ratio="log"), ["the log-ratio"]),
+    (make_surrogate(ratio="divide"), ["divided the log-probabilities"]),
+    (make_surrogate(ratio="inverse"), ["upside down"]),
+    (make_surrogate(detach_old=False), ["gradient flows into old_log_probs"]),
+    (make_surrogate(reduce="sum"), ["you summed over the 4 samples"]),
+])
+def test_surrogate_slips_are_diagnosed(fn, phrases):
+    assert_diagnosed("clipped_surrogate_loss", fn, *phrases)
+
+
+def test_a_surrogate_without_gradient_is_told_so():
+    def numbers(log_probs, old, advantages, eps):
+        return ppo.clipped_surrogate_loss(log_probs, old, advantages, eps).detach()
+
+    assert_diagnosed("clipped_surrogate_loss", numbers, "the loss has no gradient")
+
+
+def test_a_surrogate_whose_clip_leaks_gradient_is_told_so():
+    """The right value, but the flat regions are not flat: clamp on a detached copy."""
+    def leaky(log_probs, old, advantages, eps):
+        rho = torch.exp(log_probs - old.detach())
+        a = advantages.detach()
+        clipped = rho + (torch.clamp(rho, 1 - eps, 1 + eps) - rho).detach()
+        return -torch.min(rho * a, clipped * a).mean()
+
+    assert_diagnosed("clipped_surrogate_loss", leaky, "d loss / d log_probs differs")
+
+
+# --- clipped_value_loss ----------------------------------------------------------------------
+
+def test_value_cases_hold_clip_off_both_directions_and_one_state():
+    cases = get_exercise("clipped_value_loss").cases()
+    assert any(c.inputs["clip_range_vf"] == 0 for c in cases)
+    assert any(len(c.inputs["values"]) == 1 for c in cases)
+    larger = set()
+    for case in cases:
+        eps = case.inputs["clip_range_vf"]
+        if eps == 0:
+            continue
+        for v, old, r in zip(case.inputs["values"], case.inputs["old_values"],
+                             case.inputs["returns"], strict=True):
+            clipped = (old + np.clip(v - old, -eps, eps) - r) ** 2
+            if abs(v - old) > eps:
+                larger.add(bool(clipped > (v - r) ** 2))
+    assert larger == {True, False}
+
+
+@pytest.mark.parametrize("fn, phrases", [
+    (make_value_loss(pick="min"), ["min of the two errors"]),
+    (make_value_loss(zero_is_off=False), ["clip_range_vf = 0 means no value clipping"]),
+    (make_value_loss(around="returns"), ["clipping V around the returns"]),
+    (make_value_loss(keep_unclipped=False), ["only the clipped error"]),
+    (make_value_loss(factor=0.5), ["you halved the loss"]),
+    (make_value_loss(reduce="sum"), ["you summed over the 4 states"]),
+    (make_value_loss(detach_returns=False), ["gradient flows into the returns"]),
+])
+def test_value_loss_slips_are_diagnosed(fn, phrases):
+    assert_diagnosed("clipped_value_loss", fn, *phrases)
+
+
+# --- ppo_update --------------------------------------------------------------------------------
+
+def test_the_parameterised_update_is_the_package_s_without_slips():
+    for case in get_exercise("ppo_update").cases()[:4]:
+        ours = _call_ppo_update(_update_with(), case.inputs)
+        reference = _call_ppo_update(ppo.ppo_update, case.inputs)
+        assert ours["parameters"] == pytest.approx(reference["parameters"], abs=1e-7)
+        for mine, theirs in zip(ours["updates"], reference["updates"], strict=True):
+            assert mine["metrics"] == pytest.approx(theirs["metrics"], abs=1e-9)
+
+
+def test_update_cases_hold_episode_ends_reset_rows_a_single_minibatch_and_the_clip():
+    exercise = get_exercise("ppo_update")
+    records = [(c, exercise.call(exercise.reference, c.inputs)["updates"])
+               for c in exercise.cases()]
+    updates = [u for _, case in records for u in case]
+    assert any(u["truncated"] > 0 for u in updates)
+    assert any(u["terminated"] > 0 for u in updates)
+    assert any(u["metrics"]["clip_fraction"] > 0 for u in updates)
+    assert any(u["transitions"] < c.inputs["config"]["num_envs"] * c.inputs["config"]["n_steps"]
+               for c, case in records for u in case)  # reset-only rows
+    assert any(u["transitions"] % c.inputs["config"]["batch_size"] == 1
+               for c, case in records for u in case)  # a minibatch of one, skipped
+    assert any(c.inputs["config"].get("clip_range_vf", 0) > 0 for c, _ in records)
+    assert any(not c.inputs["config"].get("normalize_advantage", True) for c, _ in records)
+
+
+@pytest.mark.parametrize("fn, phrases", [
+    (make_update(shuffle="never"), ["not shuffled"]),
+    (make_update(shuffle="once"), ["shuffled once and reused"]),
+    (make_update(use_valid=False), ["reset-only rows"]),
+    (make_update(normalize="rollout"), ["over the whole rollout"]),
+    (make_update(normalize="never"), ["not standardised although"]),
+    (make_update(recompute_old=True), ["pi_old was the network being trained"]),
+    (make_update(clip=False), ["the gradient was not clipped"]),
+    (make_update(zero_grad=False), ["optimizer.zero_grad()"]),
+    (make_update(skip_single=False), ["minibatch of one", "skip minibatches of fewer than 2"]),
+    (make_update(kl="naive"), ["metrics['approx_kl']", "mean(-log rho)"]),
+])
+def test_update_slips_are_diagnosed(fn, phrases):
+    assert_diagnosed("ppo_update", fn, *phrases)
+
+
+def test_an_update_that_returns_no_metrics_or_steps_once_is_told_so():
+    def nothing(model, optimizer, rollout, config):
+        make_update()(model, optimizer, rollout, config)
+
+    def loss_only(model, optimizer, rollout, config):
+        make_update()(model, optimizer, rollout, config)
+        return {"loss": 0.0}
+
+    def one_step(model, optimizer, rollout, config):
+        import dataclasses
+        return make_update()(model, optimizer, rollout,
+                             dataclasses.replace(config, n_epochs=1, batch_size=10_000))
+
+    assert_diagnosed("ppo_update", nothing, "should return a dict")
+    assert_diagnosed("ppo_update", loss_only, "yours lack 'approx_kl'")
+    assert_diagnosed("ppo_update", one_step, "optimizer.step() was called 1 times")
+
+
+def test_a_student_update_drives_the_real_trainer():
+    settings = {**ppo.DEFAULTS["CartPole-v1"], "total_steps": 1_500, "seed": 3,
+                "eval_interval": 0}
+    ours = ppo.train(ppo.PPOConfig(**settings), update_fn=make_update(), progress=False)
+    reference = ppo.train(ppo.PPOConfig(**settings), progress=False)
+    assert ours.log.returns == pytest.approx(reference.log.returns)
+    for mine, theirs in zip(ours.model.parameters(), reference.model.parameters(), strict=True):
+        assert torch.allclose(mine, theirs, atol=1e-5)
+
+
+# --- questions ---------------------------------------------------------------------------------
+
+QUESTION_MISTAKES = {
+    "q_clip_gradient_positive": ["a", "b", "d"],
+    "q_clip_gradient_negative": ["b", "c"],
+    "q_surrogate_value": [2.2 / 3, -1.1, -3.1 / 3, -0.8, -2.2],
+    "q_approx_kl": ["b", "c", "d"],
+}
+
+
+@pytest.mark.parametrize("name", sorted(QUESTION_MISTAKES))
+def test_every_typical_wrong_answer_gets_its_own_explanation(name):
+    texts = set()
+    for answer in QUESTION_MISTAKES[name]:
+        text = report(name, lambda answer=answer: answer)
+        assert text.startswith("✗") and "is not right" in text, text
+        texts.add(text.split("\n")[-1])
+        assert grader_score(name, lambda answer=answer: answer) == 0.0
+    assert len(texts) == len(QUESTION_MISTAKES[name])
+
+
+def test_the_surrogate_question_has_the_number_the_loss_gives():
+    ratios, advantages = torch.tensor([1.5, 0.5, 0.6]), torch.tensor([2.0, -1.0, 1.0])
+    loss = ppo.clipped_surrogate_loss(torch.log(ratios), torch.zeros(3), advantages, 0.2)
+    assert loss.item() == pytest.approx(-2.2 / 3)
+    assert report("q_surrogate_value", lambda: -0.7333).startswith("✓")
+
+
+def test_the_kl_question_s_estimator_is_kl_old_new():
+    """E_old[(rho - 1) - log rho] = KL(pi_old || pi_theta) exactly, for two categoricals."""
+    old, new = torch.tensor([0.5, 0.3, 0.2]), torch.tensor([0.3, 0.3, 0.4])
+    rho = new / old
+    estimate = (old * ((rho - 1) - torch.log(rho))).sum()
+    assert estimate.item() == pytest.approx((old * torch.log(old / new)).sum().item())
