@@ -146,8 +146,10 @@ ACTION_SPACES = ("box",)
 
 # Tuned defaults per environment (see the command in each shipped run's config.json).
 DEFAULTS: dict[str, dict] = {
+    # [64, 64] networks: RL Zoo's [400, 300] cost 4x the time per update here and scored the
+    # same (TD3 seed 0: -133.46 with [400, 300], -135.55 with [64, 64] over 100 test episodes).
     "Pendulum-v1": {"total_steps": 20_000, "learning_starts": 1_000, "buffer_size": 200_000,
-                    "actor_hidden_sizes": [400, 300], "critic_hidden_sizes": [400, 300],
+                    "actor_hidden_sizes": [64, 64], "critic_hidden_sizes": [64, 64],
                     "eval_interval": 2_000, "eval_episodes": 10},
     "LunarLanderContinuous-v3": {"total_steps": 300_000, "learning_starts": 10_000,
                                  "actor_hidden_sizes": [400, 300],
