@@ -183,3 +183,17 @@ def test_cli_trains_evaluates_and_records_td3(tmp_path, capsys):
     capsys.readouterr()
     assert main(["evaluate", str(out), "--episodes", "2", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["episodes"] == 2
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3"])
+def test_shipped_pendulum_agents_swing_up(algo, capsys):
+    from pathlib import Path
+
+    run_dir = Path(__file__).resolve().parents[1] / "notebooks" / "agents" / f"{algo}-Pendulum-v1"
+    config = json.loads((run_dir / "config.json").read_text())
+    defaults = (ddpg if algo == "ddpg" else td3).DEFAULTS["Pendulum-v1"]
+    assert config["algo"] == algo and config["config"] == {**config["config"], **defaults}
+    capsys.readouterr()
+    assert main(["evaluate", str(run_dir), "--episodes", "20", "--seed", "10000", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["mean"] >= -200, summary  # 100 episodes: -132.55 (DDPG), -135.55 (TD3)

@@ -200,3 +200,20 @@ def test_ppo_solves_cartpole():
     act = act_fn_from_checkpoint(result.checkpoint(), "CartPole-v1")
     score = evaluate(act, "CartPole-v1", episodes=100, seed=10_000)
     assert score.mean >= 475, score
+
+
+@pytest.mark.parametrize("env_id,floor", [("LunarLander-v3", 230.0),
+                                          ("LunarLanderContinuous-v3", 230.0)])
+def test_shipped_lunar_lander_agents_load_and_land(env_id, floor, capsys):
+    from pathlib import Path
+
+    run_dir = Path(__file__).resolve().parents[1] / "notebooks" / "agents" / f"ppo-{env_id}"
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["algo"] == "ppo" and config["selected_step"] in [
+        e["steps"] for e in config["evaluations"]]
+    # Made with the defaults: the command in config.json makes the same run.
+    assert config["config"] == {**config["config"], **DEFAULTS[env_id]}
+    capsys.readouterr()
+    assert main(["evaluate", str(run_dir), "--episodes", "10", "--seed", "10000", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["mean"] >= floor, summary  # 100 episodes: 265.12 and 275.63 (README)
