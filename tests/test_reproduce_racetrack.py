@@ -3,8 +3,6 @@ other vehicles, beside the paper's Table IV."""
 
 import json
 
-import pytest
-
 from rlcourse.cli import main
 from rlcourse.reproduce.racetrack import PAPER_TABLE_IV, format_table, shipped_run, table_iv
 
@@ -15,8 +13,6 @@ def test_table_iv_holds_the_papers_rows():
     assert PAPER_TABLE_IV["a3c"] == {"0": 92.0, "3": 92.0, "8": 29.0}
 
 
-@pytest.mark.skipif(not (shipped_run("ppo") / "model.pt").exists(),
-                    reason="the PPO racetrack agent is not shipped")
 def test_json_maps_each_algorithm_to_its_three_columns(capsys):
     assert main(["reproduce", "racetrack-table-iv", "--quick", "--json"]) == 0
     table = json.loads(capsys.readouterr().out)
@@ -37,10 +33,24 @@ def test_table_iv_tests_every_shipped_agent_on_the_three_traffic_settings(monkey
         calls.append((env_id, episodes, seed, env_kwargs["other_vehicles"]))
         return EvaluationResult(1.0, 0.0, 1.0, 1.0, episodes, (1.0,) * episodes)
 
-    if not (shipped_run("ppo") / "model.pt").exists():
-        pytest.skip("the PPO racetrack agent is not shipped")
     monkeypatch.setattr("rlcourse.evaluation.evaluate", fake_evaluate)
     table = table_iv(quick=False)
     assert [c[3] for c in calls if c[0] == "rlcourse/LapRacetrack-v0"][:3] == [0, 3, 8]
     assert all(c[1] == 100 and c[2] == 10_000 for c in calls)
     assert table["ppo"]["8"] == {"mean": 1.0, "std": 0.0, "episodes": 100}
+
+
+def test_shipped_racetrack_agent_drives_the_empty_track_better_than_the_paper():
+    from rlcourse.algos.ppo import DEFAULTS
+    from rlcourse.algos.registry import act_fn_from_checkpoint
+    from rlcourse.checkpoints import load_checkpoint
+    from rlcourse.evaluation import evaluate
+
+    run_dir = shipped_run("ppo")
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["config"] == {**config["config"], **DEFAULTS["rlcourse/LapRacetrack-v0"]}
+    assert config["config"]["env_id"] == "rlcourse/LapRacetrack-v0"
+    act = act_fn_from_checkpoint(load_checkpoint(run_dir / "model.pt"), "rlcourse/LapRacetrack-v0")
+    # With no other vehicles the episode is the same for every seed (100 episodes: 157.8).
+    score = evaluate(act, "rlcourse/LapRacetrack-v0", 2, 10_000, env_kwargs={"other_vehicles": 0})
+    assert score.mean > PAPER_TABLE_IV["ppo"]["0"], score

@@ -181,11 +181,15 @@ DEFAULTS: dict[str, dict] = {
                                  "batch_size": 64, "n_epochs": 4, "gamma": 0.999,
                                  "gae_lambda": 0.98, "ent_coef": 0.01,
                                  "eval_interval": 50_000, "eval_episodes": 30},
-    # The racetrack paper's environment, trained with 3 other vehicles as the paper did; 4
-    # environments in worker processes (the simulation dominates the step).
-    "rlcourse/LapRacetrack-v0": {"total_steps": 400_000, "num_envs": 4, "n_steps": 256,
-                                 "batch_size": 64, "n_epochs": 10, "gamma": 0.99,
-                                 "gae_lambda": 0.95, "hidden_sizes": [256, 256],
+    # The racetrack paper's environment, trained with 3 other vehicles as the paper did, with
+    # its PPO settings (config/params.yaml: gamma 0.9, learning rate 5e-4 decayed, 2,048-step
+    # rollouts, batches of 256, 10 epochs, entropy 0.001, two layers of 256, log-std -0.5); 4
+    # environments in worker processes. With gamma 0.99 (and 64-sample batches) the same budget
+    # plateaued near 85 (3 vehicles) instead of 125.
+    "rlcourse/LapRacetrack-v0": {"total_steps": 600_000, "num_envs": 4, "n_steps": 512,
+                                 "batch_size": 256, "n_epochs": 10, "gamma": 0.9,
+                                 "gae_lambda": 0.95, "learning_rate": 5e-4, "anneal_lr": True,
+                                 "ent_coef": 0.001, "hidden_sizes": [256, 256],
                                  "value_hidden_sizes": [256, 256], "init_log_std": -0.5,
                                  "eval_interval": 20_000, "eval_episodes": 10},
 }
