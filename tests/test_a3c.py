@@ -205,3 +205,18 @@ def test_a3c_solves_cartpole_with_two_workers():
     act = a3c.act_fn_from_checkpoint(result.checkpoint(), "CartPole-v1")
     score = evaluate(act, "CartPole-v1", episodes=100, seed=10_000)
     assert score.mean >= 475, score
+
+
+def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
+    from pathlib import Path
+
+    run_dir = Path(__file__).resolve().parents[1] / "notebooks" / "agents" / "a3c-LunarLander-v3"
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["algo"] == "a3c" and config["config"]["workers"] == 2
+    assert config["config"] == {**config["config"], **DEFAULTS["LunarLander-v3"]}
+    header = (run_dir / "metrics.csv").read_text().splitlines()[0]
+    assert header.endswith(",worker")
+    capsys.readouterr()
+    assert main(["evaluate", str(run_dir), "--episodes", "10", "--seed", "10000", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["mean"] >= 180, summary  # 100 episodes: 209.42 (README)

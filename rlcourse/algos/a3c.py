@@ -156,6 +156,12 @@ DEFAULTS: dict[str, dict] = {
     "CartPole-v1": {"total_steps": 300_000, "t_max": 8, "learning_rate": 1e-3,
                     "optimizer": "adam", "ent_coef": 0.0, "gae_lambda": 0.95,
                     "eval_interval": 10_000, "eval_episodes": 20, "stop_return": 500.0},
+    # notebooks/agents/a3c-LunarLander-v3 (seed 0, 2 workers): 209.42 over 100 test episodes.
+    # The greedy score peaked at 550k steps (170.7 over 20 evaluation episodes) and then fell
+    # away for good, so the evaluations every 50k steps pick the network to keep.
+    "LunarLander-v3": {"total_steps": 3_000_000, "t_max": 32, "learning_rate": 2e-4,
+                       "optimizer": "adam", "gae_lambda": 0.95, "ent_coef": 0.001,
+                       "max_grad_norm": 0.5, "eval_interval": 50_000, "eval_episodes": 20},
 }
 
 
