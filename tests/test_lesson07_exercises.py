@@ -1,0 +1,409 @@
+"""Lesson 07's exercises: the references and independent solutions pass, and for every exercise
+at least three typical wrong implementations fail the visible check with their own diagnosis
+and lose points with the grader's own judging code."""
+
+import numpy as np
+import pytest
+import torch
+from exercise_checking import (
+    assert_blank_says_not_implemented,
+    assert_diagnosed,
+    grader_score,
+    report,
+)
+
+from rlcourse.algos import ddpg, td3
+from rlcourse.exercises import exercises_for_lesson, get_exercise, run_check
+from rlcourse.exercises.check import PASSED
+from rlcourse.exercises.lesson07 import (
+    _actor_step_with,
+    _call_actor_step,
+    _call_ddpg_update,
+    _call_td3_target,
+    _target_with,
+    _update_with,
+    actor_step,
+)
+
+LESSON = "07_ddpg_td3"
+NAMES = [e.name for e in exercises_for_lesson(LESSON)]
+
+
+# --- independent solutions, as a student would write them, with flags for the usual slips ----
+
+def make_target(done="terminated", discount=True, actor="target", critics="target",
+                combine="min", smooth=True, clip_noise=True, clip_action=True,
+                scale="half"):
+    """A student's target (DDPG's with one critic and no noise, TD3's otherwise)."""
+    def target(sample, learner, config):
+        mu = learner.actor_target if actor == "target" else learner.actor
+        nets = learner.critic_targets if critics == "target" else learner.critics
+        a = mu(sample.next_obs)
+        if smooth and config.target_policy_noise > 0:
+            h = {"half": (learner.actor.high - learner.actor.low) / 2,
+                 "none": torch.ones(a.shape[1]),
+                 "full": learner.actor.high - learner.actor.low}[scale]
+            eps = torch.randn_like(a) * config.target_policy_noise * h
+            if clip_noise:
+                eps = torch.clamp(eps, -config.target_noise_clip * h, config.target_noise_clip * h)
+            a = a + eps
+            if clip_action:
+                a = torch.clamp(a, learner.actor.low, learner.actor.high)
+        qs = [q(sample.next_obs, a) for q in nets]
+        if combine == "min":
+            v = qs[0] if len(qs) == 1 else torch.min(qs[0], qs[1])
+        elif combine == "max":
+            v = qs[0] if len(qs) == 1 else torch.max(qs[0], qs[1])
+        else:
+            v = qs[0]
+        stop = {"terminated": sample.terminated,
+                "both": ((sample.terminated + sample.truncated) > 0).float(),
+                "never": torch.zeros_like(sample.terminated)}[done]
+        g = config.gamma if discount else 1.0
+        return sample.rewards + g * (1 - stop) * v
+    return target
+
+
+def make_actor_step(sign=-1.0, use="mu", zero="actor", step_critic=False, freeze=False):
+    def actor_step(sample, learner, actor_optimizer, critic_optimizer):
+        if freeze:
+            learner.critics.requires_grad_(False)
+        a = {"mu": lambda: learner.actor(sample.obs), "replay": lambda: sample.actions,
+             "detached": lambda: learner.actor(sample.obs).detach()}[use]()
+        loss = sign * learner.critics[0](sample.obs, a).mean()
+        if zero == "actor":
+            actor_optimizer.zero_grad()
+        elif zero == "critic":
+            critic_optimizer.zero_grad()
+        loss.backward()
+        actor_optimizer.step()
+        if step_critic:
+            critic_optimizer.step()
+        return loss.item()
+    return actor_step
+
+
+def make_polyak(rule="right", in_place=True, no_grad=True):
+    def polyak_update(target_net, online_net, tau):
+        context = torch.no_grad() if no_grad else torch.enable_grad()
+        with context:
+            for t, o in zip(target_net.parameters(), online_net.parameters(), strict=True):
+                if rule == "swapped":
+                    new = (1 - tau) * o + tau * t
+                elif rule == "copy":
+                    new = o.clone()
+                else:
+                    new = tau * o + (1 - tau) * t
+                if rule == "online":
+                    o.copy_(tau * t + (1 - tau) * o)
+                elif in_place:
+                    t.copy_(new)
+                else:
+                    t = new  # noqa: PLW2901  (the slip: rebinding the loop variable)
+    return polyak_update
+
+
+def make_update(target=None, actor=None, polyak=None, respect_delay=True, critic_zero=True,
+                joint=False, single_critic=False, mean_losses=False):
+    """A student's whole update (about 15 lines), built from the other exercises' answers."""
+    target = target or make_target()
+    actor = actor or make_actor_step()
+    polyak = polyak or make_polyak()
+
+    def ddpg_update(sample, learner, actor_optimizer, critic_optimizer, config, update_actor):
+        with torch.no_grad():
+            y = target(sample, learner, config)
+        critics = learner.critics[:1] if single_critic else learner.critics
+        qs = [critic(sample.obs, sample.actions) for critic in critics]
+        loss = sum(((q - y) ** 2).mean() for q in qs)
+        if mean_losses:
+            loss = loss / len(qs)
+        metrics = {"critic_loss": loss.item(), "q": qs[0].mean().item()}
+        move = update_actor or not respect_delay
+        if joint and move:
+            a_loss = -learner.critics[0](sample.obs, learner.actor(sample.obs)).mean()
+            critic_optimizer.zero_grad()
+            actor_optimizer.zero_grad()
+            (loss + a_loss).backward()
+            critic_optimizer.step()
+            actor_optimizer.step()
+            metrics["actor_loss"] = a_loss.item()
+        else:
+            if critic_zero:
+                critic_optimizer.zero_grad()
+            loss.backward()
+            critic_optimizer.step()
+            if move:
+                metrics["actor_loss"] = actor(sample, learner, actor_optimizer, critic_optimizer)
+        if move:
+            polyak(learner.actor_target, learner.actor, config.tau)
+            polyak(learner.critic_targets, learner.critics, config.tau)
+        return metrics
+
+    return ddpg_update
+
+
+# --- every exercise --------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", NAMES)
+def test_references_pass_fixed_and_random_cases(name):
+    exercise = get_exercise(name)
+    cases = exercise.cases() + exercise.random_cases(np.random.default_rng(0))
+    results = run_check(exercise, exercise.reference, cases)
+    assert [r.message for r in results if r.status != PASSED] == []
+
+
+def test_lesson_has_the_issue_s_exercises():
+    assert {"ddpg_target", "actor_step", "td3_target", "polyak_update", "ddpg_update"} <= set(
+        NAMES)
+    assert sum(name.startswith("q_") for name in NAMES) >= 3
+
+
+@pytest.mark.parametrize("name, fn", [
+    ("ddpg_target", make_target()),
+    ("td3_target", make_target()),
+    ("actor_step", make_actor_step()),
+    ("polyak_update", make_polyak()),
+    ("ddpg_update", make_update()),
+])
+def test_independent_solutions_pass_with_full_marks(name, fn):
+    assert report(name, fn).startswith("✓")
+    assert grader_score(name, fn, seed=1) == 1.0
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_blank_says_not_implemented(name):
+    assert_blank_says_not_implemented(name)
+
+
+# --- the targets -----------------------------------------------------------------------------
+
+def test_the_parameterised_target_is_the_package_s_without_slips():
+    for case in get_exercise("td3_target").cases():
+        ours = _call_td3_target(_target_with(), case.inputs)
+        reference = _call_td3_target(ddpg.critic_target, case.inputs)
+        assert ours["values"] == pytest.approx(reference["values"], abs=1e-6)
+
+
+def test_target_cases_hold_terminated_truncated_gamma_0_and_1_and_both_clips():
+    cases = get_exercise("ddpg_target").cases()
+    assert {0.0, 1.0} <= {c.inputs["config"]["gamma"] for c in cases}
+    assert any(c.inputs["batch_size"] == 1 for c in cases)
+    # Each clip of the smoothing changes some target of the TD3 cases.
+    td3_cases = get_exercise("td3_target").cases()
+    for switches in ({"noise_clip": False}, {"action_clip": False}):
+        assert any(_call_td3_target(_target_with(**switches), c.inputs)["values"]
+                   != pytest.approx(_call_td3_target(_target_with(), c.inputs)["values"])
+                   for c in td3_cases)
+
+
+@pytest.mark.parametrize("fn, phrases", [
+    (make_target(done="never"), ["bootstrapped through termination"]),
+    (make_target(done="both"), ["treated truncation as termination"]),
+    (make_target(discount=False), ["not discounted"]),
+    (make_target(actor="online", critics="online"), ["you used the online networks"]),
+    (make_target(actor="online"), ["the online actor"]),
+    (make_target(critics="online"), ["rated by the online critic"]),
+])
+def test_ddpg_target_slips_are_diagnosed(fn, phrases):
+    assert_diagnosed("ddpg_target", fn, *phrases)
+
+
+@pytest.mark.parametrize("fn, phrases", [
+    (make_target(combine="max"), ["the larger of the two target critics"]),
+    (make_target(combine="first"), ["only the first target critic"]),
+    (make_target(smooth=False), ["no smoothing noise"]),
+    (make_target(clip_noise=False), ["noise was not clipped"]),
+    (make_target(clip_action=False), ["not clipped to the bounds"]),
+    (make_target(scale="none"), ["not scaled to the action range"]),
+    (make_target(scale="full"), ["the whole action range"]),
+    (make_target(done="both"), ["treated truncation as termination"]),
+])
+def test_td3_target_slips_are_diagnosed(fn, phrases):
+    assert_diagnosed("td3_target", fn, *phrases)
+
+
+def test_other_random_numbers_are_told_to_use_the_trainer_s_noise():
+    def numpy_noise(sample, learner, config):
+        a = learner.actor_target(sample.next_obs)
+        if config.target_policy_noise > 0:
+            h = learner.half_range
+            eps = torch.from_numpy(np.random.default_rng(0).normal(size=a.shape)).float()
+            eps = torch.clamp(eps * config.target_policy_noise * h,
+                              -config.target_noise_clip * h, config.target_noise_clip * h)
+            a = torch.clamp(a + eps, learner.actor.low, learner.actor.high)
+        v = torch.stack([q(sample.next_obs, a) for q in learner.critic_targets]).min(0).values
+        return sample.rewards + config.gamma * (1 - sample.terminated) * v
+
+    assert_diagnosed("td3_target", numpy_noise, "torch.randn_like(next_actions)")
+
+
+def test_a_target_of_the_wrong_shape_is_told_so():
+    def column(sample, learner, config):
+        return make_target()(sample, learner, config).unsqueeze(1)
+
+    assert_diagnosed("ddpg_target", column, "shape (B,)")
+
+
+# --- actor_step --------------------------------------------------------------------------------
+
+def test_the_parameterised_actor_step_is_the_reference_without_slips():
+    for case in get_exercise("actor_step").cases():
+        ours = _call_actor_step(_actor_step_with(), case.inputs)
+        reference = _call_actor_step(actor_step, case.inputs)
+        assert ours == reference
+
+
+@pytest.mark.parametrize("fn, phrases", [
+    (make_actor_step(sign=1.0), ["the sign is flipped"]),
+    (make_actor_step(use="replay"), ["the actor received no gradient", "sample.actions"]),
+    (make_actor_step(use="detached"), ["the actor received no gradient", "detached"]),
+    (make_actor_step(step_critic=True), ["the critic moved"]),
+    (make_actor_step(zero="critic"), ["actor_optimizer.zero_grad()"]),
+    (make_actor_step(zero="none"), ["gradients of earlier steps"]),
+    (make_actor_step(freeze=True), ["requires_grad False"]),
+])
+def test_actor_step_slips_are_diagnosed(fn, phrases):
+    assert_diagnosed("actor_step", fn, *phrases)
+
+
+def test_an_actor_step_on_the_smaller_critic_is_told_so():
+    def on_min(sample, learner, actor_optimizer, critic_optimizer):
+        a = learner.actor(sample.obs)
+        loss = -torch.stack([q(sample.obs, a) for q in learner.critics]).min(0).values.mean()
+        actor_optimizer.zero_grad()
+        loss.backward()
+        actor_optimizer.step()
+        return loss.item()
+
+    def with_polyak(sample, learner, actor_optimizer, critic_optimizer):
+        value = make_actor_step()(sample, learner, actor_optimizer, critic_optimizer)
+        ddpg.soft_update(learner.actor_target, learner.actor, 0.1)
+        return value
+
+    assert_diagnosed("actor_step", on_min, "the smaller of the two critics")
+    assert_diagnosed("actor_step", with_polyak, "the target networks moved")
+
+
+# --- polyak_update -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("fn, phrases", [
+    (make_polyak(rule="swapped"), ["tau and 1 - tau are swapped"]),
+    (make_polyak(rule="copy"), ["you copied the online network"]),
+    (make_polyak(rule="online"), ["you changed online_net"]),
+    (make_polyak(in_place=False), ["target_net did not change", "in place"]),
+    (make_polyak(no_grad=False), ["torch.no_grad()"]),
+])
+def test_polyak_slips_are_diagnosed(fn, phrases):
+    assert_diagnosed("polyak_update", fn, *phrases)
+
+
+def test_the_polyak_cases_hold_tau_1_an_actor_and_two_critics():
+    cases = get_exercise("polyak_update").cases()
+    assert any(c.inputs["tau"] == 1.0 for c in cases)
+    assert {"actor", "critic", "critics"} <= {c.inputs["kind"] for c in cases}
+    assert any(c.inputs["calls"] > 1 for c in cases)
+
+
+# --- ddpg_update ---------------------------------------------------------------------------------
+
+def test_the_parameterised_update_is_the_package_s_without_slips():
+    for case in get_exercise("ddpg_update").cases():
+        ours = _call_ddpg_update(_update_with(), case.inputs)
+        reference = _call_ddpg_update(ddpg.ddpg_update, case.inputs)
+        for name in ("actor", "critics", "actor_target", "critic_targets"):
+            assert ours[name] == pytest.approx(reference[name], abs=1e-7)
+        for mine, theirs in zip(ours["updates"], reference["updates"], strict=True):
+            assert mine["metrics"] == pytest.approx(theirs["metrics"], abs=1e-9)
+
+
+def test_update_cases_hold_both_kinds_of_episode_end_the_delay_and_the_smoothing():
+    cases = get_exercise("ddpg_update").cases()
+    configs = [c.inputs["config"] for c in cases]
+    assert any(c.get("policy_delay", 1) > 1 for c in configs)
+    assert any(c.get("target_policy_noise", 0) > 0 for c in configs)
+    assert any(c.get("clipped_double_q") for c in configs)
+    assert any(not c.get("clipped_double_q") for c in configs)
+    assert any(c["tau"] == 1.0 for c in configs) and any(c["batch_size"] == 1 for c in configs)
+
+
+@pytest.mark.parametrize("fn, phrases", [
+    (make_update(target=make_target(done="both")), ["truncated transitions were treated"]),
+    (make_update(target=make_target(combine="max")), ["the larger target critic"]),
+    (make_update(target=make_target(smooth=False)), ["not smoothed"]),
+    (make_update(actor=make_actor_step(sign=1.0)), ["the actor's loss has the wrong sign"]),
+    (make_update(polyak=make_polyak(rule="swapped")), ["Polyak averaging is reversed"]),
+    (make_update(respect_delay=False), ["the actor stepped although update_actor is False"]),
+    (make_update(critic_zero=False), ["the critic's gradients were not zeroed"]),
+    (make_update(joint=True), ["both optimisers stepped on the sum"]),
+    (make_update(single_critic=True), ["only the first critic was trained"]),
+    (make_update(mean_losses=True), ["losses were averaged"]),
+])
+def test_update_slips_are_diagnosed(fn, phrases):
+    assert_diagnosed("ddpg_update", fn, *phrases)
+
+
+def test_an_update_that_returns_no_metrics_or_forgets_the_targets_is_told_so():
+    def nothing(*args):
+        make_update()(*args)
+
+    def no_actor_loss(*args):
+        metrics = make_update()(*args)
+        metrics.pop("actor_loss", None)
+        return metrics
+
+    def actor_only(target, online, tau):  # skips the critics' targets (a ModuleList)
+        if not isinstance(target, torch.nn.ModuleList):
+            make_polyak()(target, online, tau)
+
+    actor_target_only = make_update(polyak=actor_only)
+
+    assert_diagnosed("ddpg_update", nothing, "should return a dict")
+    assert_diagnosed("ddpg_update", no_actor_loss, "yours lack 'actor_loss'")
+    assert_diagnosed("ddpg_update", actor_target_only, "only the actor's target moved")
+
+
+def test_a_student_update_drives_the_real_trainer():
+    settings = {**td3.DEFAULTS["Pendulum-v1"], "total_steps": 700, "learning_starts": 300,
+                "batch_size": 32, "eval_interval": 0, "seed": 3,
+                "actor_hidden_sizes": [16], "critic_hidden_sizes": [16]}
+    ours = td3.train(td3.TD3Config(**settings), update_fn=make_update(), progress=False)
+    reference = td3.train(td3.TD3Config(**settings), progress=False)
+    assert ours.log.returns == pytest.approx(reference.log.returns)
+    for mine, theirs in zip(ours.learner.parameters(), reference.learner.parameters(),
+                            strict=True):
+        assert torch.allclose(mine, theirs, atol=1e-5)
+
+
+# --- questions ---------------------------------------------------------------------------------
+
+QUESTION_MISTAKES = {
+    "q_dpg_gradient": [2.0, -4.0, -2.0, 0.0],
+    "q_time_limit": ["a", "c", "d"],
+    "q_td3_target_value": [-10.0, -10.9, -1.0, -13.0, -12.0],
+    "q_smoothing_clip": [0.5, 0.4, 2.0, 0.2],
+    "q_overestimation": ["b", "c", "d"],
+}
+
+
+@pytest.mark.parametrize("name", sorted(QUESTION_MISTAKES))
+def test_every_typical_wrong_answer_gets_its_own_explanation(name):
+    texts = set()
+    for answer in QUESTION_MISTAKES[name]:
+        text = report(name, lambda answer=answer: answer)
+        assert text.startswith("✗") and "is not right" in text, text
+        texts.add(text.split("\n")[-1])
+        assert grader_score(name, lambda answer=answer: answer) == 0.0
+    assert len(texts) == len(QUESTION_MISTAKES[name])
+
+
+def test_the_numeric_answers_are_what_the_code_gives():
+    # q_dpg_gradient: Q(s, a) = -(a - 1)^2 + s, mu_theta(s) = theta s, s = 2, theta = 0.
+    theta = torch.zeros((), requires_grad=True)
+    s = torch.tensor(2.0)
+    (-(theta * s - 1) ** 2 + s).backward()
+    assert theta.grad.item() == pytest.approx(4.0)
+    # q_td3_target_value: r = -1, gamma = 0.9, target critics -10 and -12, truncated.
+    assert -1 + 0.9 * min(-10.0, -12.0) == pytest.approx(-11.8)
+    # q_smoothing_clip: bounds [-2, 2], c = 0.5 of half the range.
+    assert 0.5 * (2 - (-2)) / 2 == 1.0
