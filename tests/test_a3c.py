@@ -156,21 +156,28 @@ def test_a_killed_worker_stops_the_run_and_leaves_no_process_behind():
             killed.append(victim.pid)
         return False
 
-    config = A3CConfig(total_steps=1_000_000, workers=2, **SMALL)
+    config = A3CConfig(total_steps=200_000, workers=2, **SMALL)
     with pytest.raises(WorkerError, match="a3c-worker-1 was killed by signal 9"):
         train(config, progress=False, callback=kill_a_worker)
     assert killed and no_workers_left()
 
 
 def test_ctrl_c_stops_every_worker_and_returns_what_was_learnt():
+    # A process started in the background of a non-interactive shell (as CI may start this
+    # suite) inherits SIGINT ignored; Ctrl-C in a terminal gets Python's default handler.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+
     def interrupt(steps, log):
         if steps > 2_000:
             os.kill(os.getpid(), signal.SIGINT)
         return False
 
-    config = A3CConfig(total_steps=1_000_000, workers=2, **SMALL)
-    result = train(config, progress=False, callback=interrupt)
-    assert result.interrupted and 2_000 < result.log.steps[-1] < 1_000_000
+    config = A3CConfig(total_steps=200_000, workers=2, **SMALL)
+    try:
+        result = train(config, progress=False, callback=interrupt)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert result.interrupted and 2_000 < result.log.steps[-1] < 200_000
     assert no_workers_left()
     act = a3c.act_fn_from_checkpoint(result.checkpoint(), "CartPole-v1")
     assert act(np.zeros((2, 4), dtype=np.float32)).shape == (2,)
