@@ -46,6 +46,9 @@ benchmark: setup
 	$(BIN)/pip install -q -e ".[benchmark]"
 	$(BIN)/python benchmarks/dqn_vs_sb3.py
 	$(BIN)/python benchmarks/a2c_vs_sb3.py
+	$(BIN)/python benchmarks/ppo_vs_sb3.py
+	$(BIN)/python benchmarks/td3_vs_sb3.py
+	$(BIN)/python benchmarks/racetrack_speed.py
 
 lint: setup
 	$(BIN)/ruff check rlcourse tests benchmarks notebooks solutions
