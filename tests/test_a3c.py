@@ -227,3 +227,22 @@ def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
     assert main(["evaluate", str(run_dir), "--episodes", "10", "--seed", "10000", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["mean"] >= 180, summary  # 100 episodes: 209.42 (README)
+
+
+def test_a_students_shared_optimiser_drives_the_run():
+    made = []
+
+    def optimizer_fn(global_model, config):
+        optimizer = make_shared_optimizer(global_model, config)
+        made.append(optimizer)
+        return optimizer
+
+    config = A3CConfig(total_steps=1_000, workers=1, **SMALL)
+    first = train(config, progress=False, optimizer_fn=optimizer_fn)
+    second = train(config, progress=False)
+    assert len(made) == 1
+    # The worker stepped the optimiser it was given: its shared step counter counts one step
+    # per update (1,000 steps in rollouts of at most t_max = 5).
+    assert made[0].state[next(first.model.parameters())]["step"].item() >= 200
+    for a, b in zip(first.model.parameters(), second.model.parameters(), strict=True):
+        assert torch.equal(a, b)

@@ -236,6 +236,11 @@ UpdateFn = Callable[[ActorCritic, ActorCritic, torch.optim.Optimizer, Rollout, "
 worker's update (the signature of ``a3c_update``)."""
 
 
+OptimizerFn = Callable[[ActorCritic, "A3CConfig"], torch.optim.Optimizer]
+"""``optimizer = optimizer_fn(global_model, config)``: the shared optimiser (the signature of
+``make_shared_optimizer``)."""
+
+
 def a3c_update(local_model: ActorCritic, global_model: ActorCritic,
                optimizer: torch.optim.Optimizer, rollout: Rollout,
                config: A3CConfig) -> dict[str, float]:
@@ -348,7 +353,8 @@ class TrainResult:
 def train(config: A3CConfig, progress: bool | None = None,
           callback: Callable[[int, EpisodeLog], bool] | None = None,
           on_best: Callable[[int, dict], None] | None = None,
-          update_fn: UpdateFn | None = None) -> TrainResult:
+          update_fn: UpdateFn | None = None,
+          optimizer_fn: OptimizerFn | None = None) -> TrainResult:
     """Train an actor-critic with ``config.worker_count`` asynchronous workers.
 
     Args:
@@ -358,6 +364,9 @@ def train(config: A3CConfig, progress: bool | None = None,
         on_best: called with ``(steps, checkpoint)`` at every new best evaluation.
         update_fn: replaces ``a3c_update`` in every worker (a student's update); see
             ``UpdateFn``.
+        optimizer_fn: ``optimizer = optimizer_fn(global_model, config)`` replaces
+            ``make_shared_optimizer`` (a student's shared optimiser); its statistics must be in
+            shared memory before the workers fork.
 
     Raises:
         WorkerError: a worker raised (its traceback is in the message) or was killed.
@@ -379,9 +388,9 @@ def train(config: A3CConfig, progress: bool | None = None,
         from rlcourse.algos.a3c_ray import train_on_ray
 
         return train_on_ray(config, spec, observation_space, action_space, progress, callback,
-                            on_best, update_fn)
+                            on_best, update_fn, optimizer_fn)
     global_model = ActorCritic(spec).share_memory()
-    optimizer = make_shared_optimizer(global_model, config)
+    optimizer = (optimizer_fn or make_shared_optimizer)(global_model, config)
     counter, stop, messages = context.Value("q", 0), context.Event(), context.Queue()
     workers = [context.Process(target=run_worker, daemon=True, name=f"a3c-worker-{rank}",
                                args=(rank, config, spec, global_model, optimizer, counter, stop,

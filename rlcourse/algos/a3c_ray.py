@@ -29,6 +29,7 @@ import torch
 from rlcourse.algos.a2c import a2c_checkpoint, greedy_evaluation
 from rlcourse.algos.a3c import (
     A3CConfig,
+    OptimizerFn,
     TrainResult,
     UpdateFn,
     WorkerError,
@@ -54,12 +55,14 @@ def _require_ray() -> Any:
 class ParameterServer:
     """Holds the global actor-critic and its optimiser; applies pushed gradients in turn."""
 
-    def __init__(self, spec: dict, config: A3CConfig) -> None:
+    def __init__(self, spec: dict, config: A3CConfig,
+                 optimizer_fn: OptimizerFn | None = None) -> None:
         torch.set_num_threads(1)
         torch.manual_seed(config.seed)
         self.config = config
         self.model = ActorCritic(spec)
-        self.optimizer = make_shared_optimizer(self.model, config)  # shared with no one here
+        # The same optimiser as with processes (its statistics are shared with no one here).
+        self.optimizer = (optimizer_fn or make_shared_optimizer)(self.model, config)
         self.steps = 0
         self.stopped = False
         self.episodes: list[tuple[int, int, float, int]] = []
@@ -164,7 +167,8 @@ def train_on_ray(config: A3CConfig, spec: ActorCriticSpec, observation_space: An
                  action_space: Any, progress: bool | None = None,
                  callback: Callable[[int, EpisodeLog], bool] | None = None,
                  on_best: Callable[[int, dict], None] | None = None,
-                 update_fn: UpdateFn | None = None) -> TrainResult:
+                 update_fn: UpdateFn | None = None,
+                 optimizer_fn: OptimizerFn | None = None) -> TrainResult:
     """``rlcourse.algos.a3c.train`` with ``backend="ray"`` (see the module docstring)."""
     ray = _require_ray()
     started_here = not ray.is_initialized()
@@ -174,7 +178,7 @@ def train_on_ray(config: A3CConfig, spec: ActorCriticSpec, observation_space: An
                  include_dashboard=False, log_to_driver=False)
     server_class = ray.remote(num_cpus=0)(ParameterServer)
     worker_class = ray.remote(num_cpus=1)(RayWorker)
-    server = server_class.remote(spec.to_dict(), config)
+    server = server_class.remote(spec.to_dict(), config, optimizer_fn)
     workers = [worker_class.remote(rank, spec.to_dict(), config, update_fn)
                for rank in range(config.worker_count)]
     global_model = ActorCritic(spec)  # the driver's copy, for evaluations and the result
