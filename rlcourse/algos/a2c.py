@@ -292,11 +292,13 @@ class TrainResult:
     selected_step: int | None = None
     normalizer: RunningMeanStd | None = None
     """With ``config.normalize_observations``: the statistics the kept network was used with."""
+    algo: str = "a2c"
+    """The name written into the checkpoint (PPO returns this result too)."""
 
     def checkpoint(self) -> dict:
         """A ``weights_only``-safe checkpoint dict (see ``rlcourse.algos.base``)."""
         return a2c_checkpoint(self.spec, self.model.state_dict(), self.config,
-                              self.selected_step, self.normalizer)
+                              self.selected_step, self.normalizer, self.algo)
 
 
 def a2c_checkpoint(spec: ActorCriticSpec, state: dict[str, torch.Tensor], config: Any,
@@ -314,6 +316,44 @@ def make_optimizer(model: nn.Module, config: A2CConfig) -> torch.optim.Optimizer
         return torch.optim.RMSprop(model.parameters(), lr=config.learning_rate, alpha=0.99,
                                    eps=1e-5)
     return torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+
+
+def actor_critic_spec(observation_space: gym.Space, action_space: gym.Space,
+                      config: Any) -> ActorCriticSpec:
+    """The actor-critic that ``config`` (A2C's, A3C's or PPO's) describes for these spaces."""
+    return ActorCriticSpec(policy_spec_for(observation_space, action_space,
+                                           config.hidden_sizes, config.activation,
+                                           config.init_log_std),
+                           config.shared_trunk, list(config.value_hidden_sizes))
+
+
+def keep_best_actor_critic(model: ActorCritic, spec: ActorCriticSpec, config: Any,
+                           observation_space: gym.Space, action_space: gym.Space,
+                           normalizer: RunningMeanStd | None,
+                           on_best: Callable[[int, dict], None] | None,
+                           algo: str) -> tuple[KeepBest, Callable[[], RunningMeanStd | None]]:
+    """Keep-best greedy evaluation of an actor-critic (A2C's and PPO's).
+
+    Returns the ``KeepBest`` and a function giving the observation statistics the kept network
+    was used with (a copy taken whenever a network is kept; None without normalisation).
+    """
+    kept_normalizer: list[RunningMeanStd | None] = [None]
+
+    def state() -> dict[str, Any]:  # the network, and the statistics it was used with
+        if normalizer is not None:
+            kept_normalizer[0] = RunningMeanStd.from_state_dict(normalizer.state_dict())
+        return model.state_dict()
+
+    keep_best = KeepBest(
+        config.eval_interval, config.total_steps,
+        evaluate=lambda: greedy_evaluation(model, config, observation_space, action_space,
+                                           normalizer),
+        state=state,
+        on_best=None if on_best is None else (
+            lambda steps, kept: on_best(steps, a2c_checkpoint(spec, kept, config, steps,
+                                                              kept_normalizer[0], algo))),
+        stop_return=config.stop_return)
+    return keep_best, lambda: kept_normalizer[0]
 
 
 def greedy_evaluation(model: ActorCritic, config: A2CConfig, observation_space: gym.Space,
@@ -356,31 +396,14 @@ def train(config: A2CConfig, progress: bool | None = None,
         seed_everything(config.seed)
         envs = make_vector_env(config.env_id, config.num_envs)
         observation_space, action_space = envs.single_observation_space, envs.single_action_space
-        spec = ActorCriticSpec(policy_spec_for(observation_space, action_space,
-                                               config.hidden_sizes, config.activation,
-                                               config.init_log_std),
-                               config.shared_trunk, list(config.value_hidden_sizes))
+        spec = actor_critic_spec(observation_space, action_space, config)
         model = ActorCritic(spec)
         optimizer = make_optimizer(model, config)
         stepper = VectorStepper(envs, config.seed, obs_dtype=np.float32)
         normalizer = (RunningMeanStd((spec.policy.obs_dim,))
                       if config.normalize_observations else None)
-        kept_normalizer: list[RunningMeanStd | None] = [None]
-
-        def state() -> dict[str, Any]:  # the network, and the statistics it was used with
-            if normalizer is not None:
-                kept_normalizer[0] = RunningMeanStd.from_state_dict(normalizer.state_dict())
-            return model.state_dict()
-
-        keep_best = KeepBest(
-            config.eval_interval, config.total_steps,
-            evaluate=lambda: greedy_evaluation(model, config, observation_space, action_space,
-                                               normalizer),
-            state=state,
-            on_best=None if on_best is None else (
-                lambda steps, kept: on_best(steps, a2c_checkpoint(spec, kept, config, steps,
-                                                                  kept_normalizer[0]))),
-            stop_return=config.stop_return)
+        keep_best, kept_normalizer = keep_best_actor_critic(
+            model, spec, config, observation_space, action_space, normalizer, on_best, "a2c")
         updates = UpdateLog()
 
         bar = progress_bar(config.total_steps, f"a2c {config.env_id}", progress)
@@ -411,7 +434,7 @@ def train(config: A2CConfig, progress: bool | None = None,
             stepper.close()
         if best_state is not None:
             model.load_state_dict(best_state)
-            normalizer = kept_normalizer[0]
+            normalizer = kept_normalizer()
         return TrainResult(model, stepper.log, config, spec,
                            time.perf_counter() - stepper.start, updates,
                            keep_best.evaluations, keep_best.best_step, normalizer)

@@ -53,13 +53,14 @@ from rlcourse.algos.a2c import (
     a2c_checkpoint,
     a2c_loss,
     actor_critic_from_checkpoint,
+    actor_critic_spec,
     greedy_evaluation,
 )
 from rlcourse.algos.a2c import act_fn_from_checkpoint as _actor_critic_act_fn_from_checkpoint
 from rlcourse.algos.base import TrainingFailed
 from rlcourse.envs.vector import check_env_id, make_vector_env
 from rlcourse.evaluation import ActFn
-from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
+from rlcourse.networks import ActorCritic, ActorCriticSpec
 from rlcourse.progress import progress_bar
 from rlcourse.runs import EpisodeLog
 from rlcourse.seeding import seed_everything
@@ -381,9 +382,7 @@ def train(config: A3CConfig, progress: bool | None = None,
     observation_space, action_space = probe.observation_space, probe.action_space
     probe.close()
     seed_everything(config.seed)
-    spec = ActorCriticSpec(policy_spec_for(observation_space, action_space, config.hidden_sizes,
-                                           config.activation, config.init_log_std),
-                           config.shared_trunk, list(config.value_hidden_sizes))
+    spec = actor_critic_spec(observation_space, action_space, config)
     if config.backend == "ray":
         from rlcourse.algos.a3c_ray import train_on_ray
 

@@ -43,21 +43,21 @@ from torch import nn
 from rlcourse.advantages import generalized_advantages
 from rlcourse.algos.a2c import (
     Rollout,
-    a2c_checkpoint,
+    TrainResult,
     actor_critic_from_checkpoint,
+    actor_critic_spec,
     collect_rollout,
-    greedy_evaluation,
+    keep_best_actor_critic,
 )
 from rlcourse.algos.a2c import act_fn_from_checkpoint as _actor_critic_act_fn_from_checkpoint
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn
-from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
+from rlcourse.networks import ActorCritic
 from rlcourse.progress import progress_bar
 from rlcourse.runs import EpisodeLog
 from rlcourse.seeding import seed_everything
 from rlcourse.threads import torch_threads
 from rlcourse.training import (
-    KeepBest,
     RewardScaler,
     RunningMeanStd,
     UpdateLog,
@@ -326,27 +326,6 @@ def ppo_update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Ro
 # --- training --------------------------------------------------------------------------------
 
 
-@dataclass
-class TrainResult:
-    """What training returns: the actor-critic, its logs and its reproducible spec."""
-
-    model: ActorCritic
-    log: EpisodeLog
-    config: PPOConfig
-    spec: ActorCriticSpec
-    wall_s: float
-    updates: UpdateLog
-    evaluations: list[dict[str, float]] = field(default_factory=list)
-    selected_step: int | None = None
-    normalizer: RunningMeanStd | None = None
-    """With ``config.normalize_observations``: the statistics the kept network was used with."""
-
-    def checkpoint(self) -> dict:
-        """A ``weights_only``-safe checkpoint dict (see ``rlcourse.algos.base``)."""
-        return a2c_checkpoint(self.spec, self.model.state_dict(), self.config,
-                              self.selected_step, self.normalizer, algo="ppo")
-
-
 def default_initialisation(model: nn.Module) -> None:
     """Re-initialise every linear layer with PyTorch's default (uniform, Kaiming-style) scheme,
     undoing the orthogonal initialisation of ``rlcourse.networks.mlp``."""
@@ -374,10 +353,7 @@ def train(config: PPOConfig, progress: bool | None = None,
         seed_everything(config.seed)
         envs = make_vector_env(config.env_id, config.num_envs)
         observation_space, action_space = envs.single_observation_space, envs.single_action_space
-        spec = ActorCriticSpec(policy_spec_for(observation_space, action_space,
-                                               config.hidden_sizes, config.activation,
-                                               config.init_log_std),
-                               config.shared_trunk, list(config.value_hidden_sizes))
+        spec = actor_critic_spec(observation_space, action_space, config)
         model = ActorCritic(spec)
         if not config.orthogonal_init:
             default_initialisation(model)
@@ -387,22 +363,8 @@ def train(config: PPOConfig, progress: bool | None = None,
                       if config.normalize_observations else None)
         reward_scaler = (RewardScaler(config.num_envs, config.gamma)
                          if config.normalize_rewards else None)
-        kept_normalizer: list[RunningMeanStd | None] = [None]
-
-        def state() -> dict[str, Any]:  # the network, and the statistics it was used with
-            if normalizer is not None:
-                kept_normalizer[0] = RunningMeanStd.from_state_dict(normalizer.state_dict())
-            return model.state_dict()
-
-        keep_best = KeepBest(
-            config.eval_interval, config.total_steps,
-            evaluate=lambda: greedy_evaluation(model, config, observation_space, action_space,
-                                               normalizer),
-            state=state,
-            on_best=None if on_best is None else (
-                lambda steps, kept: on_best(steps, a2c_checkpoint(spec, kept, config, steps,
-                                                                  kept_normalizer[0], "ppo"))),
-            stop_return=config.stop_return)
+        keep_best, kept_normalizer = keep_best_actor_critic(
+            model, spec, config, observation_space, action_space, normalizer, on_best, "ppo")
         updates = UpdateLog()
 
         bar = progress_bar(config.total_steps, f"ppo {config.env_id}", progress)
@@ -439,10 +401,10 @@ def train(config: PPOConfig, progress: bool | None = None,
             stepper.close()
         if best_state is not None:
             model.load_state_dict(best_state)
-            normalizer = kept_normalizer[0]
+            normalizer = kept_normalizer()
         return TrainResult(model, stepper.log, config, spec,
                            time.perf_counter() - stepper.start, updates,
-                           keep_best.evaluations, keep_best.best_step, normalizer)
+                           keep_best.evaluations, keep_best.best_step, normalizer, "ppo")
 
 
 # --- rebuilding a trained agent --------------------------------------------------------------
