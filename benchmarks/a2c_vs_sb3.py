@@ -1,46 +1,40 @@
-"""Benchmark: our A2C against Stable-Baselines3's on CartPole-v1, side by side.
+"""Benchmark: our A2C against Stable-Baselines3's on CartPole-v1, whole process against whole
+process.
 
     pip install -e ".[benchmark]"         # stable-baselines3 (keeps the pinned torch)
     python benchmarks/a2c_vs_sb3.py [--seeds 0 1 2]
 
-The question is: how long until an agent exists that scores >= 475 greedily over 100 test
-episodes? Both implementations train in this process, one after the other (the order alternates
-between seeds), on one torch thread. Every 10,000 environment steps the current network is put
-to that test (100 episodes of ``rlcourse.evaluation.evaluate``, seed 12345) with the clock
-stopped; the first network that passes ends the run, and we report the training seconds and
-environment steps up to it. "Training seconds" is everything else from building the agent on:
-environment steps, updates and, for ours, the 20-episode greedy evaluations our defaults make
-to keep the best network.
+The question is: how many seconds after a fresh Python process starts does an agent exist that
+scores >= 475 greedily over 100 test episodes? Each run is its own process (imports of torch,
+Gymnasium and the library count), on one torch thread; the two implementations alternate
+which goes first for each seed. Every 10,000 environment steps the network being trained is
+put to that test (100 episodes of ``rlcourse.evaluation.evaluate``, seed 12345) with the clock
+stopped; the first network that passes ends the run.
 
-* ours: ``DEFAULTS["CartPole-v1"]`` of ``rlcourse.algos.a2c``;
+* ours: ``DEFAULTS["CartPole-v1"]`` of ``rlcourse.algos.a2c`` (its own 20-episode greedy
+  evaluations, which keep the best network, count in its time);
 * SB3: RL Zoo's tuned CartPole-v1 A2C (hyperparams/a2c.yml: 8 envs, ent_coef 0.0, 500k
   steps, the library's defaults otherwise: n_steps 5, RMSprop lr 7e-4, gamma 0.99).
 """
 
 from __future__ import annotations
 
-import argparse
-import statistics
-
-import numpy as np
-import torch
-from time_to_solve import Stopwatch
-
-from rlcourse.algos.a2c import DEFAULTS, A2CConfig, a2c_update, train
-from rlcourse.evaluation import policy_act_fn
+from time_to_solve import race_main
 
 THRESHOLD = 475.0
 TEST_EPISODES, TEST_SEED, TEST_EVERY = 100, 12345, 10_000
 ZOO_STEPS, ZOO_ENVS = 500_000, 8
 
 
-def ours(seed: int) -> dict[str, float]:
+def ours(seed: int, watch) -> dict[str, float]:
     """rlcourse's A2C with its tuned defaults, stopped at the first passing test."""
     import gymnasium as gym
 
+    from rlcourse.algos.a2c import DEFAULTS, A2CConfig, a2c_update, train
+    from rlcourse.evaluation import policy_act_fn
+
     config = A2CConfig(**{**DEFAULTS["CartPole-v1"], "seed": seed})
     env = gym.make("CartPole-v1")
-    watch = Stopwatch("CartPole-v1", THRESHOLD, TEST_EVERY, TEST_EPISODES, TEST_SEED)
     models = []
 
     def update(model, optimizer, rollout, config):  # only to reach the model being trained
@@ -59,13 +53,12 @@ def ours(seed: int) -> dict[str, float]:
     return watch.result(config.total_steps)
 
 
-def sb3(seed: int) -> dict[str, float]:
+def sb3(seed: int, watch) -> dict[str, float]:
     """Stable-Baselines3's A2C with RL Zoo's CartPole settings, stopped likewise."""
+    import numpy as np
     from stable_baselines3 import A2C
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
-
-    watch = Stopwatch("CartPole-v1", THRESHOLD, TEST_EVERY, TEST_EPISODES, TEST_SEED)
 
     class Test(BaseCallback):
         def _on_step(self) -> bool:
@@ -80,44 +73,6 @@ def sb3(seed: int) -> dict[str, float]:
     return watch.result(ZOO_STEPS)
 
 
-def main() -> None:
-    """Run the benchmark and print the table."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-
-    rows: dict[str, list[dict[str, float]]] = {"ours": [], "sb3": []}
-    for i, seed in enumerate(args.seeds):
-        order = [("ours", ours), ("sb3", sb3)]
-        for name, run in order if i % 2 == 0 else order[::-1]:
-            measured = run(seed)
-            rows[name].append(measured)
-            print(f"seed {seed} {name}: solved={measured['solved']} after "
-                  f"{measured['seconds']:.1f} s, {measured['steps']} steps", flush=True)
-
-    def median(name: str, key: str) -> float:
-        values = [r[key] for r in rows[name] if r["solved"]]
-        return statistics.median(values) if values else float("nan")
-
-    print()
-    print(f"A2C on CartPole-v1, seeds {', '.join(map(str, args.seeds))}: training seconds and "
-          f"env steps until a network scores >= {THRESHOLD:.0f} greedily over {TEST_EPISODES} "
-          "episodes (medians over the seeds that got there; tests every "
-          f"{TEST_EVERY:,} steps, clock stopped)")
-    print("| implementation | seconds to 475 | env steps to 475 | seeds solved |")
-    print("|---|---:|---:|---:|")
-    for name, label in (("ours", "rlcourse a2c (tuned DEFAULTS)"),
-                        ("sb3", "Stable-Baselines3 A2C (RL Zoo)")):
-        solved = sum(r["solved"] for r in rows[name])
-        print(f"| {label} | {median(name, 'seconds'):.1f} | {median(name, 'steps'):,.0f} | "
-              f"{solved}/{len(rows[name])} |")
-    ratios = [o["seconds"] / s["seconds"] for o, s in zip(rows["ours"], rows["sb3"], strict=True)
-              if o["solved"] and s["solved"]]
-    if ratios:
-        print(f"\ntime ratio ours / SB3 (median over seeds both solved): "
-              f"{statistics.median(ratios):.2f}")
-
-
 if __name__ == "__main__":
-    main()
+    race_main(__doc__, {"ours": ours, "sb3": sb3}, "CartPole-v1", THRESHOLD, TEST_EVERY,
+              TEST_EPISODES, TEST_SEED, "A2C on CartPole-v1")

@@ -3,6 +3,7 @@ actor loss, the policy delay, Polyak averaging, exploration noise, determinism a
 line."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -145,6 +146,34 @@ def test_ornstein_uhlenbeck_noise_reverts_and_restarts():
     gaussian = ExplorationNoise("gaussian", 0.2, 0.0, np.array([2.0]), 1, rng)
     draws = np.concatenate([gaussian.sample(np.array([False])) for _ in range(4000)])
     assert draws.std() == pytest.approx(0.4, rel=0.05)  # sigma x half range
+
+
+def test_decaying_noise_falls_linearly_to_its_final_scale(monkeypatch):
+    sigmas: list[tuple[int, float]] = []
+    original = ExplorationNoise.set_sigma
+
+    def record(self, sigma):
+        sigmas.append(sigma)
+        original(self, sigma)
+
+    monkeypatch.setattr(ExplorationNoise, "set_sigma", record)
+    config = DDPGConfig(total_steps=400, learning_starts=100, batch_size=32,
+                        exploration_sigma=1.0, exploration_final_sigma=0.1,
+                        exploration_fraction=0.5, actor_hidden_sizes=[8],
+                        critic_hidden_sizes=[8])
+    ddpg.train(config, progress=False)
+    # one call per acting step after the warm-up (steps 100..399, plus the reset-only step
+    # after the truncation at 200): 1.0 - 0.9 t / 200 until t = 200, then 0.1
+    assert len(sigmas) == 301
+    assert sigmas[0] == pytest.approx(1.0 - 0.9 * 100 / 200)
+    assert sigmas[50] == pytest.approx(1.0 - 0.9 * 150 / 200)
+    assert all(s == pytest.approx(0.1) for s in sigmas[100:])
+    assert all(a >= b for a, b in zip(sigmas, sigmas[1:], strict=False))
+    sigmas.clear()
+    ddpg.train(replace(config, exploration_final_sigma=None), progress=False)
+    assert sigmas == []  # constant noise: the scale is never touched
+    with pytest.raises(ValueError, match="exploration_final_sigma"):
+        replace(config, exploration_final_sigma=-1.0).validate()
 
 
 def test_same_seed_same_run_and_actions_inside_the_bounds():

@@ -25,8 +25,10 @@ TD3's fixes, each a switch of ``DDPGConfig`` so that they can be ablated one by 
 
 Exploration adds noise to ``mu_theta(s)`` before clipping to the bounds: Gaussian
 ``N(0, (sigma (high - low) / 2)^2)`` or the Ornstein-Uhlenbeck process of the DDPG paper
-(``x <- x + theta (0 - x) + sigma N(0, 1)``, reset at each episode's start). The first
-``learning_starts`` steps act uniformly at random, as TD3's code does.
+(``x <- x + theta (0 - x) + sigma N(0, 1)``, reset at each episode's start); ``sigma`` is
+constant, or falls linearly to ``exploration_final_sigma`` (the comparison report's DDPG
+decayed its noise from 1.0 to 0.1). The first ``learning_starts`` steps act uniformly at
+random, as TD3's code does.
 
 One iteration, top to bottom:
   1. act with exploration noise and store the transitions in the replay memory;
@@ -59,7 +61,14 @@ from rlcourse.replay import ReplayBuffer, ReplaySample, valid_transitions
 from rlcourse.runs import EpisodeLog
 from rlcourse.seeding import seed_everything
 from rlcourse.threads import torch_threads
-from rlcourse.training import KeepBest, UpdateLog, VectorStepper, check_settings, soft_update
+from rlcourse.training import (
+    KeepBest,
+    UpdateLog,
+    VectorStepper,
+    check_settings,
+    linear_schedule,
+    soft_update,
+)
 
 
 @dataclass
@@ -87,7 +96,14 @@ class DDPGConfig:
     exploration_noise: str = "gaussian"
     """``gaussian`` or ``ornstein-uhlenbeck`` (the DDPG paper's)."""
     exploration_sigma: float = 0.1
-    """Noise scale, as a fraction of half the action range."""
+    """Noise scale, as a fraction of half the action range (the initial one, with
+    ``exploration_final_sigma``)."""
+    exploration_final_sigma: float | None = None
+    """With a value, the noise scale falls linearly from ``exploration_sigma`` to this over the
+    first ``exploration_fraction`` of training (the comparison report's DDPG: 1.0 to 0.1);
+    None keeps it constant."""
+    exploration_fraction: float = 1.0
+    """The share of ``total_steps`` over which a decaying noise scale falls."""
     ou_theta: float = 0.15
     """Mean reversion of the Ornstein-Uhlenbeck process (the DDPG paper's 0.15)."""
     clipped_double_q: bool = False
@@ -128,6 +144,9 @@ class DDPGConfig:
             (self.exploration_noise in ("gaussian", "ornstein-uhlenbeck"),
              "exploration_noise must be 'gaussian' or 'ornstein-uhlenbeck'"),
             (self.exploration_sigma >= 0, "exploration_sigma must be non-negative"),
+            (self.exploration_final_sigma is None or self.exploration_final_sigma >= 0,
+             "exploration_final_sigma must be non-negative (or None: constant noise)"),
+            (0.0 < self.exploration_fraction <= 1.0, "exploration_fraction must lie in (0, 1]"),
             (0.0 <= self.ou_theta <= 1.0, "ou_theta must lie in [0, 1]"),
             (self.policy_delay >= 1, "policy_delay must be at least 1"),
             (self.target_policy_noise >= 0, "target_policy_noise must be non-negative"),
@@ -251,8 +270,13 @@ class ExplorationNoise:
     def __init__(self, kind: str, sigma: float, theta: float, half_range: np.ndarray,
                  num_envs: int, rng: np.random.Generator) -> None:
         self.kind, self.theta, self.rng = kind, theta, rng
-        self.scale = sigma * half_range
+        self.half_range = np.asarray(half_range)
+        self.scale = sigma * self.half_range
         self.state = np.zeros((num_envs, len(half_range)))
+
+    def set_sigma(self, sigma: float) -> None:
+        """Change the noise scale (a fraction of half the range) from the next sample on."""
+        self.scale = sigma * self.half_range
 
     def sample(self, starting: np.ndarray) -> np.ndarray:
         """Noise ``(N, act_dim)``; the OU process restarts at 0 where ``starting`` is True."""
@@ -380,6 +404,10 @@ def train(config: DDPGConfig, progress: bool | None = None,
                 if stepper.steps < config.learning_starts:
                     actions = rng.uniform(low, high, size=(config.num_envs, len(low)))
                 else:
+                    if config.exploration_final_sigma is not None:
+                        noise.set_sigma(linear_schedule(
+                            stepper.steps, config.total_steps, config.exploration_sigma,
+                            config.exploration_final_sigma, config.exploration_fraction))
                     with torch.no_grad():
                         actions = learner.actor(torch.from_numpy(obs)).numpy()
                     actions = np.clip(actions + noise.sample(starting), low, high)
