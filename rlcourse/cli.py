@@ -4,6 +4,7 @@
     rlcourse evaluate DIR [--episodes 100] [--seed N] [--json]
     rlcourse video DIR --out FILE.mp4
     rlcourse reproduce --list | ID [--quick] [--json] [--out DIR]
+                       [--train [--dry-run] [--backend processes|ray] [--address ADDRESS]]
 """
 
 from __future__ import annotations
@@ -147,17 +148,44 @@ def _video(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from rlcourse.reproduce import REPRODUCTIONS, run_reproduction
+    from rlcourse.reproduce import REPRODUCTIONS, get_reproduction, run_reproduction
 
     if args.list or args.id is None:
         for reproduction in REPRODUCTIONS.values():
             print(f"{reproduction.id:24s} {reproduction.title}")
         return 0
     try:
-        results = run_reproduction(args.id, quick=args.quick or is_quick(), out_dir=args.out)
+        reproduction = get_reproduction(args.id)
     except KeyError as error:
         raise UsageError(error.args[0]) from None
-    table = REPRODUCTIONS[args.id].format(results)
+    if args.address and args.backend != "ray":
+        raise UsageError("--address applies to --backend ray")
+    if (args.backend or args.address) and not (args.train or args.dry_run):
+        raise UsageError("--backend and --address choose where --train retrains the agents")
+    if args.train or args.dry_run:
+        from rlcourse.reproduce.retrain import RetrainError, retrain
+
+        if not reproduction.agent_dirs():
+            raise UsageError(f"{args.id} tests no trained agents, so --train has nothing to "
+                             "retrain")
+        try:
+            failures = retrain(reproduction.agent_dirs(), backend=args.backend or "processes",
+                               address=args.address, dry_run=args.dry_run)
+        except RetrainError as error:
+            print(f"rlcourse reproduce: error: {error}", file=sys.stderr)
+            return 1
+        if args.dry_run:
+            return 0
+        if failures:
+            print(f"rlcourse reproduce: error: {failures} retraining(s) failed (see above); "
+                  "the table was not built", file=sys.stderr)
+            return 1
+    try:
+        results = run_reproduction(args.id, quick=args.quick or is_quick(), out_dir=args.out)
+    except (FileNotFoundError, ValueError) as error:
+        print(f"rlcourse reproduce: error: {error}", file=sys.stderr)
+        return 1
+    table = reproduction.format(results)
     if args.json:
         print(json.dumps(results))
     elif table is not None:
@@ -218,6 +246,16 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--quick", action="store_true")
     reproduce.add_argument("--json", action="store_true")
     reproduce.add_argument("--out", help="folder for the figure")
+    reproduce.add_argument("--train", action="store_true",
+                           help="first retrain the table's agents with the commands their run "
+                           "directories recorded (a failed training keeps the shipped agent)")
+    reproduce.add_argument("--dry-run", action="store_true",
+                           help="print the commands --train would run, and stop")
+    reproduce.add_argument("--backend", choices=["processes", "ray"],
+                           help="with --train: run the trainings one after another here "
+                           "(default) or as Ray tasks")
+    reproduce.add_argument("--address", help="with --backend ray: the Ray cluster to join "
+                           "(HOST:PORT or auto; default: start a local Ray instance)")
     reproduce.set_defaults(func=_reproduce)
 
     try:

@@ -23,6 +23,9 @@ class Reproduction:
     function: str
     formatter: str | None = None
     """A function of the same module that renders the results as a table for people."""
+    agents: str | None = None
+    """A function of the same module listing the run directories of the trained agents the
+    reproduction reads (``rlcourse reproduce ID --train`` retrains them)."""
 
     def runner(self) -> Callable[..., dict[str, Any]]:
         """The ``run(quick: bool, out_dir: Path | None) -> dict`` function."""
@@ -33,6 +36,12 @@ class Reproduction:
         if self.formatter is None:
             return None
         return getattr(importlib.import_module(self.module), self.formatter)(results)
+
+    def agent_dirs(self) -> list[Path]:
+        """The run directories of the agents it tests; empty where it trains nothing."""
+        if self.agents is None:
+            return []
+        return list(getattr(importlib.import_module(self.module), self.agents)())
 
 
 REPRODUCTIONS: dict[str, Reproduction] = {
@@ -50,7 +59,12 @@ REPRODUCTIONS: dict[str, Reproduction] = {
         # lesson 08
         Reproduction("racetrack-table-iv",
                      "Racetrack paper Table IV: test reward with 0, 3 and 8 other vehicles",
-                     "rlcourse.reproduce.racetrack", "table_iv", "format_table"),
+                     "rlcourse.reproduce.racetrack", "table_iv", "format_table", "agent_dirs"),
+        # lesson 09
+        Reproduction("comparison-table-1",
+                     "DQN/A3C/DDPG comparison report Table 1: max / mean / std over 100 test "
+                     "episodes",
+                     "rlcourse.reproduce.comparison", "table_1", "format_table", "agent_dirs"),
     ]
 }
 

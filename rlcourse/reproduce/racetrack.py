@@ -29,6 +29,11 @@ def shipped_run(algo: str) -> Path:
     return AGENTS_DIR / f"{algo}-LapRacetrack-v0"
 
 
+def agent_dirs() -> list[Path]:
+    """The run directories of every row, shipped or not (``--train`` retrains these)."""
+    return [shipped_run(algo) for algo in PAPER_TABLE_IV]
+
+
 def table_iv(quick: bool = False, out_dir: Path | None = None,
              episodes: int | None = None) -> dict[str, Any]:
     """Test every shipped racetrack agent with 0, 3 and 8 other vehicles.

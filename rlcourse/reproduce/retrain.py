@@ -1,0 +1,314 @@
+"""Retrain the shipped agents of a reproduction with the commands their run directories recorded.
+
+``rlcourse train`` writes the command it was started with into ``DIR/config.json`` (key
+``command``). ``retrain`` runs that command again for each run directory a table reads, with
+its ``--out`` pointed at a fresh folder, and only when the training succeeds swaps the new run
+directory in for the old one. A failed or interrupted training therefore leaves the shipped
+agent as it was. The trainings run one after another here (``backend="processes"``) or as Ray
+tasks (``backend="ray"``), each asking for as many CPUs as the command's ``--workers``. A run
+recorded in quick mode (``config.json``'s ``quick``) is retrained in quick mode, any other in
+full mode, whatever ``RLCOURSE_QUICK`` says in the calling shell.
+
+Every training runs as ``python -m rlcourse.cli train ...`` (what the ``rlcourse`` console
+script calls) in a temporary folder of the machine that runs it; the files come back to this
+process, which writes them beside the run directory and renames them into place. On a Ray
+cluster every node therefore needs this package installed, but no shared file system.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from rlcourse.quick import QUICK_ENV_VAR
+
+STDERR_TAIL_LINES = 20
+
+
+class RetrainError(Exception):
+    """A run directory whose recorded command cannot be retrained (named in the message)."""
+
+
+@dataclass(frozen=True)
+class Retrain:
+    """One run directory and the training that regenerates it (``argv`` None: skipped)."""
+
+    run_dir: Path
+    argv: tuple[str, ...] | None
+    """``("rlcourse", "train", ...)`` with ``--out`` set to ``run_dir``."""
+    quick: bool = False
+    """Whether the recorded run was trained in quick mode (it is retrained the same way)."""
+    skip_reason: str = ""
+
+    @property
+    def name(self) -> str:
+        return self.run_dir.name
+
+    @property
+    def command(self) -> str:
+        """The command as a shell line (what ``--dry-run`` prints)."""
+        assert self.argv is not None
+        prefix = f"{QUICK_ENV_VAR}=1 " if self.quick else ""
+        return prefix + shlex.join(self.argv)
+
+    @property
+    def cpus(self) -> int:
+        """CPUs the training uses: its ``--workers`` (``--set workers=N``), else 1."""
+        assert self.argv is not None
+        workers = option_value(self.argv, "--workers")
+        for i, arg in enumerate(self.argv[:-1]):
+            if arg == "--set" and self.argv[i + 1].startswith("workers="):
+                workers = self.argv[i + 1].split("=", 1)[1]
+        try:
+            return max(int(workers), 1) if workers is not None else 1
+        except ValueError:
+            return 1
+
+
+@dataclass
+class Outcome:
+    """What one training left: its exit code, output, and on success its run directory's files."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+    wall_s: float
+    files: dict[str, bytes] = field(default_factory=dict)
+
+
+def option_value(argv: Sequence[str], option: str) -> str | None:
+    """The last value given to ``option`` (``--opt V`` or ``--opt=V``) in ``argv``, or None."""
+    value = None
+    for i, arg in enumerate(argv):
+        if arg == option and i + 1 < len(argv):
+            value = argv[i + 1]
+        elif arg.startswith(option + "="):
+            value = arg.split("=", 1)[1]
+    return value
+
+
+def with_out(argv: Sequence[str], out: str | os.PathLike) -> list[str]:
+    """``argv`` with every ``--out`` removed and one ``--out out`` put in their place."""
+    result: list[str] = []
+    skip = False
+    position = None
+    for arg in argv:
+        if skip:
+            skip = False
+            continue
+        if arg == "--out":
+            skip = True
+            position = len(result) if position is None else position
+            continue
+        if arg.startswith("--out="):
+            position = len(result) if position is None else position
+            continue
+        result.append(arg)
+    position = len(result) if position is None else position
+    return result[:position] + ["--out", str(out)] + result[position:]
+
+
+def plan(run_dir: str | os.PathLike) -> Retrain:
+    """The retraining of one run directory, from the command its ``config.json`` recorded.
+
+    A run directory that does not exist, or whose config has no ``command`` (agents trained
+    before commands were recorded), is skipped with the reason; a command that is not an
+    ``rlcourse train`` line raises ``RetrainError``.
+    """
+    from rlcourse.runs import read_config
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.json").is_file():
+        return Retrain(run_dir, None, skip_reason="not shipped, so there is no recorded "
+                       "command to retrain it with")
+    try:
+        config = read_config(run_dir)
+    except ValueError as error:
+        raise RetrainError(f"{run_dir.name}: {error}") from None
+    command = config.get("command")
+    if not command:
+        return Retrain(run_dir, None, skip_reason="its config.json records no command (it was "
+                       "trained before `rlcourse train` recorded them)")
+    try:
+        argv = shlex.split(command)
+    except ValueError as error:
+        raise RetrainError(f"{run_dir.name}: the recorded command {command!r} cannot be "
+                           f"parsed ({error})") from None
+    if argv[:2] != ["rlcourse", "train"]:
+        raise RetrainError(f"{run_dir.name}: the recorded command {command!r} is not an "
+                           "`rlcourse train ...` command")
+    return Retrain(run_dir, tuple(with_out(argv, run_dir)), quick=bool(config.get("quick")))
+
+
+def train_in_temp_dir(argv: Sequence[str], quick: bool = False) -> Outcome:
+    """Run ``rlcourse train ...`` (``argv`` as ``plan`` gives it) with its ``--out`` in a fresh
+    temporary folder; on success the outcome holds that run directory's files."""
+    environment = dict(os.environ)
+    environment.pop(QUICK_ENV_VAR, None)
+    if quick:
+        environment[QUICK_ENV_VAR] = "1"
+    with tempfile.TemporaryDirectory(prefix="rlcourse-retrain-") as tmp:
+        out = Path(tmp) / "run"
+        command = [sys.executable, "-m", "rlcourse.cli", *with_out(argv, out)[1:]]
+        start = time.perf_counter()
+        completed = subprocess.run(command, capture_output=True, text=True, env=environment,
+                                   stdin=subprocess.DEVNULL, check=False)
+        wall_s = time.perf_counter() - start
+        files: dict[str, bytes] = {}
+        if completed.returncode == 0:
+            files = {path.relative_to(out).as_posix(): path.read_bytes()
+                     for path in sorted(out.rglob("*")) if path.is_file()}
+    return Outcome(completed.returncode, completed.stdout, completed.stderr, wall_s, files)
+
+
+def install(job: Retrain, outcome: Outcome) -> None:
+    """Write the new run directory beside ``job.run_dir`` and swap it in.
+
+    The new files go to a hidden sibling folder (same file system, so the renames are atomic);
+    then the old run directory is renamed away, the new one renamed into its place, and the
+    old one deleted, files the training does not write included. Its ``config.json`` records
+    the command with ``--out`` set to the run directory, as ``--dry-run`` prints it.
+    """
+    from rlcourse.runs import read_config, write_json
+
+    target = job.run_dir
+    target.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.new-", dir=target.parent))
+    old = None
+    try:
+        for relative, data in outcome.files.items():
+            path = staging / relative
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+        if (staging / "config.json").is_file():
+            config = read_config(staging)
+            config["command"] = shlex.join(job.argv or ())
+            write_json(staging / "config.json", config)
+        os.chmod(staging, 0o777 & ~_umask())
+        if target.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+        try:
+            if old is not None:
+                os.replace(target, old / target.name)
+            os.replace(staging, target)
+        except BaseException:
+            if old is not None and (old / target.name).exists() and not target.exists():
+                os.replace(old / target.name, target)  # put the shipped agent back
+            raise
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging, ignore_errors=True)
+        if old is not None and target.exists():
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def failure_message(job: Retrain, outcome: Outcome) -> str:
+    """Which agent failed, its exit code and the tail of what it wrote to stderr."""
+    tail = (outcome.stderr or outcome.stdout).strip().splitlines()[-STDERR_TAIL_LINES:]
+    body = "\n".join(f"    {line}" for line in tail) or "    (no output)"
+    return (f"retraining {job.name} failed with exit code {outcome.returncode}; the shipped "
+            f"agent in {job.run_dir} is unchanged.\n  command: {job.command}\n"
+            f"  its stderr ended with:\n{body}")
+
+
+def _run_processes(jobs: list[Retrain], bar: Any) -> Iterable[tuple[Retrain, Outcome]]:
+    for job in jobs:
+        bar.set_postfix_str(job.name)
+        yield job, train_in_temp_dir(job.argv or (), job.quick)
+
+
+def _run_ray(jobs: list[Retrain], bar: Any,
+             address: str | None) -> Iterable[tuple[Retrain, Outcome]]:
+    try:
+        import ray
+    except ModuleNotFoundError:
+        raise RetrainError("--backend ray needs Ray: pip install -e '.[distributed]'") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        try:
+            ray.init(address=address or None, include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as error:
+            raise RetrainError(f"cannot start or join Ray (address {address or 'local'}): "
+                               f"{error}") from None
+    try:
+        available = int(ray.cluster_resources().get("CPU", 0))
+        too_big = [job for job in jobs if job.cpus > available]
+        if too_big:
+            raise RetrainError(
+                f"{too_big[0].name} asks for {too_big[0].cpus} CPUs (its --workers) but the Ray "
+                f"cluster has {available}; join a larger cluster with --address")
+        task = ray.remote(train_in_temp_dir)
+        pending = {task.options(num_cpus=job.cpus).remote(list(job.argv or ()), job.quick): job
+                   for job in jobs}
+        while pending:
+            finished, _ = ray.wait(list(pending), num_returns=1)
+            for reference in finished:
+                job = pending.pop(reference)
+                try:
+                    outcome = ray.get(reference)
+                except Exception as error:  # noqa: BLE001  (Ray wraps the task's error)
+                    outcome = Outcome(-1, "", f"the Ray task failed: {error}", 0.0)
+                yield job, outcome
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def retrain(run_dirs: Iterable[str | os.PathLike], backend: str = "processes",
+            address: str | None = None, dry_run: bool = False, progress: bool | None = None,
+            out: TextIO | None = None, err: TextIO | None = None) -> int:
+    """Retrain every run directory in ``run_dirs`` with its recorded command.
+
+    Run directories without a recorded command are reported and skipped. With ``dry_run``, only
+    prints each command (``--out`` set to its run directory). Returns the number of trainings
+    that failed; each failure is reported on ``err`` with the agent, its exit code and the tail
+    of its stderr, and leaves that run directory untouched.
+    """
+    from rlcourse.progress import progress_bar
+
+    out = out or sys.stdout
+    err = err or sys.stderr
+    if backend not in ("processes", "ray"):
+        raise RetrainError(f"unknown backend {backend!r}; choose processes or ray")
+    if address and backend != "ray":
+        raise RetrainError("--address applies to --backend ray")
+    jobs = [plan(run_dir) for run_dir in run_dirs]
+    for job in jobs:
+        if job.argv is None:  # a comment, so that a dry run's output is still a shell script
+            print(f"# skipping {job.name}: {job.skip_reason}", file=out if dry_run else err)
+    jobs = [job for job in jobs if job.argv is not None]
+    if dry_run:
+        for job in jobs:
+            print(job.command, file=out)
+        return 0
+    failures = 0
+    bar = progress_bar(len(jobs), f"retraining ({backend})", progress, unit="run")
+    try:
+        runs = (_run_ray(jobs, bar, address) if backend == "ray"
+                else _run_processes(jobs, bar))
+        for job, outcome in runs:
+            if outcome.returncode == 0:
+                install(job, outcome)
+                bar.write(f"retrained {job.name} in {outcome.wall_s:.0f} s", file=err)
+            else:
+                failures += 1
+                bar.write(failure_message(job, outcome), file=err)
+            bar.update(1)
+    finally:
+        bar.close()
+    return failures

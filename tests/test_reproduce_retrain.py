@@ -1,0 +1,132 @@
+"""`rlcourse reproduce ID --train`: each agent of a table retrained with the command its run
+directory recorded, swapped in only when the training succeeds."""
+
+import json
+import shlex
+
+import pytest
+
+from rlcourse.cli import main
+from rlcourse.reproduce import comparison, racetrack
+from rlcourse.reproduce.retrain import RetrainError, plan, retrain, with_out
+
+TINY = "rlcourse train ppo --env CartPole-v1 --total-steps 2000 --out /tmp/elsewhere --no-progress"
+
+
+def make_run_dir(path, command, algo="ppo", env_id="CartPole-v1"):
+    """A stand-in run directory: a config.json recording ``command`` and placeholder files."""
+    path.mkdir(parents=True)
+    config = {"algo": algo, "env_id": env_id, "seed": 0, "quick": False, "command": command}
+    (path / "config.json").write_text(json.dumps(config))
+    (path / "model.pt").write_bytes(b"the shipped network")
+    (path / "notes.txt").write_text("shipped")
+    return path
+
+
+def snapshot(folder):
+    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+def test_with_out_replaces_every_out_and_keeps_its_place():
+    assert with_out(["rlcourse", "train", "x", "--out", "a", "--no-progress"], "B") == [
+        "rlcourse", "train", "x", "--out", "B", "--no-progress"]
+    assert with_out(["rlcourse", "train", "x", "--out=a", "--out", "c"], "B") == [
+        "rlcourse", "train", "x", "--out", "B"]
+    assert with_out(["rlcourse", "train", "x"], "B")[-2:] == ["--out", "B"]
+
+
+def test_dry_run_prints_the_recorded_commands_with_out_rewritten(capsys):
+    assert main(["reproduce", "racetrack-table-iv", "--train", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    run_dir = racetrack.shipped_run("ppo")
+    recorded = json.loads((run_dir / "config.json").read_text())["command"]
+    assert shlex.join(with_out(shlex.split(recorded), run_dir)) in out.splitlines()
+    assert "/tmp/runs/" not in out
+    assert f"--out {run_dir} " in out
+    assert "# skipping ddpg-LapRacetrack-v0: not shipped" in out
+
+    assert main(["reproduce", "comparison-table-1", "--dry-run"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    a3c = next(line for line in lines if line.startswith("rlcourse train a3c"))
+    assert f"--out {comparison.shipped_run('a3c', 'lunar-lander')} " in a3c
+    dqn = next(line for line in lines if line.startswith("rlcourse train dqn --env LunarLander"))
+    assert dqn.endswith(f"--out {comparison.shipped_run('dqn', 'lunar-lander')}")
+
+
+def test_a_run_directory_without_a_command_is_skipped_with_the_reason(tmp_path):
+    run_dir = make_run_dir(tmp_path / "old-run", None)
+    skipped = plan(run_dir)
+    assert skipped.argv is None
+    assert skipped.skip_reason.startswith("its config.json records no command")
+
+
+def test_plan_rejects_a_command_that_is_not_rlcourse_train(tmp_path):
+    make_run_dir(tmp_path / "x", "rm -rf /")
+    with pytest.raises(RetrainError, match="x: the recorded command 'rm -rf /' is not an "
+                                           "`rlcourse train"):
+        plan(tmp_path / "x")
+
+
+def test_a_retrain_replaces_the_run_directory(tmp_path, capsys):
+    run_dir = make_run_dir(tmp_path / "agents" / "ppo-CartPole-v1", TINY)
+    assert retrain([run_dir, tmp_path / "agents" / "absent"], progress=False) == 0
+    assert "skipping absent: not shipped" in capsys.readouterr().err
+    assert not (run_dir / "notes.txt").exists()  # the whole folder is the new run's
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["config"]["total_steps"] == 2000 and "train_wall_s" in config
+    assert config["command"] == TINY.replace("/tmp/elsewhere", str(run_dir))
+    assert {"metrics.csv", "model.pt", "curve.png"} <= {p.name for p in run_dir.iterdir()}
+    assert [p.name for p in run_dir.parent.iterdir()] == ["ppo-CartPole-v1"]  # no leftovers
+
+
+def test_a_failed_retrain_keeps_the_shipped_agent_and_exits_non_zero(tmp_path, monkeypatch,
+                                                                    capsys):
+    agents = tmp_path / "agents"
+    monkeypatch.setattr(racetrack, "AGENTS_DIR", agents)
+    run_dir = make_run_dir(agents / "ppo-LapRacetrack-v0",
+                           TINY.replace("--no-progress", "--set no_such_setting=1"))
+    before = snapshot(agents)
+    assert main(["reproduce", "racetrack-table-iv", "--train"]) == 1
+    err = capsys.readouterr().err
+    assert "retraining ppo-LapRacetrack-v0 failed with exit code 2" in err
+    assert "unknown hyperparameter 'no_such_setting'" in err
+    assert "the table was not built" in err
+    assert snapshot(agents) == before and [p.name for p in agents.iterdir()] == [run_dir.name]
+
+
+@pytest.fixture
+def local_ray():
+    ray = pytest.importorskip("ray", reason="the distributed extra: pip install -e "
+                                            "'.[distributed]'")
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_backend_retrains_as_a_ray_task(local_ray, tmp_path, capsys):
+    run_dir = make_run_dir(tmp_path / "agents" / "ppo-CartPole-v1", TINY)
+    assert retrain([run_dir], backend="ray", progress=False) == 0
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["config"]["total_steps"] == 2000 and not (run_dir / "notes.txt").exists()
+    assert local_ray.is_initialized()  # the caller's Ray instance is left running
+
+    too_big = make_run_dir(tmp_path / "agents" / "a3c-CartPole-v1",
+                           "rlcourse train a3c --env CartPole-v1 --workers 2 --out x")
+    with pytest.raises(RetrainError, match="a3c-CartPole-v1 asks for 2 CPUs .* has 1"):
+        retrain([too_big], backend="ray", progress=False)
+
+
+def test_cli_train_retrains_then_builds_the_table(tmp_path, monkeypatch, capsys):
+    agents = tmp_path / "agents"
+    monkeypatch.setattr(comparison, "AGENTS_DIR", agents)
+    command = ("rlcourse train dqn --env LunarLander-v3 --total-steps 1000 --set "
+               "learning_starts=200 --out /tmp/somewhere --no-progress")
+    run_dir = make_run_dir(agents / "dqn-LunarLander-v3", command, "dqn", "LunarLander-v3")
+    assert main(["reproduce", "comparison-table-1", "--train", "--quick", "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "retrained dqn-LunarLander-v3" in captured.err
+    assert "skipping a3c-LunarLander-v3: not shipped" in captured.err
+    table = json.loads(captured.out)  # stdout holds only the table
+    assert table["dqn"]["lunar-lander"]["episodes"] == 5 and table["a3c"]["lunar-lander"] is None
+    assert json.loads((run_dir / "config.json").read_text())["config"]["total_steps"] == 1000
