@@ -68,7 +68,9 @@ def _train(args: argparse.Namespace) -> int:
     run = RunDirectory(out, {"algo": args.algo, "env_id": args.env, "seed": config.seed,
                              "quick": is_quick(), "config": dataclasses.asdict(config),
                              "command": shlex.join(["rlcourse", *args.argv])})
-    hooks = {"on_best": run.save_best} if getattr(config, "eval_interval", 0) else {}
+    hooks: dict[str, Any] = {"callback": run.episode_writer()}
+    if getattr(config, "eval_interval", 0):
+        hooks["on_best"] = run.save_best
     try:
         result = algorithm.train()(config, progress=None if args.progress else False, **hooks)
     except TrainingFailed as error:

@@ -15,6 +15,8 @@ import csv
 import io
 import json
 import os
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -112,8 +114,9 @@ class RunDirectory:
     """The folder one training run writes: see the module docstring for its files.
 
     ``config`` is written at once (so a stopped run still says what it was), the best network
-    whenever a trainer finds one (``save_best``), and everything at the end (``finish``).
-    Every file is written atomically.
+    whenever a trainer finds one (``save_best``), the episodes so far every minute or so
+    (``episode_writer``, so that a long run can be watched and a killed one keeps its history),
+    and everything at the end (``finish``). Every file is written atomically.
     """
 
     def __init__(self, path: str | os.PathLike, config: dict[str, Any]) -> None:
@@ -129,6 +132,22 @@ class RunDirectory:
         self.config["selected_step"] = steps
         write_json(self.path / "config.json", self.config)
         save_checkpoint(self.path / "model.pt", checkpoint)
+
+    def episode_writer(self, every_s: float = 60.0,
+                       clock: Callable[[], float] = time.monotonic
+                       ) -> Callable[[int, EpisodeLog], bool]:
+        """A trainer ``callback`` that rewrites ``metrics.csv`` with the episodes finished so
+        far, at most once every ``every_s`` seconds; it never asks the trainer to stop."""
+        last_write = clock()
+
+        def write_episodes(steps: int, log: EpisodeLog) -> bool:
+            nonlocal last_write
+            if clock() - last_write >= every_s:
+                atomic_write_bytes(self.path / "metrics.csv", log.to_csv().encode())
+                last_write = clock()
+            return False
+
+        return write_episodes
 
     def finish(self, result: Any, title: str) -> Path:
         """Write everything a finished ``train`` result holds (``rlcourse.algos.base``)."""

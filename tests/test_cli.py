@@ -95,3 +95,38 @@ def test_a_malformed_config_json_is_named_with_what_is_wrong(run_dir, tmp_path, 
     err = capsys.readouterr().err
     assert str(broken / "config.json") in err and message in err
     assert "Traceback" not in err
+
+
+def test_a_long_run_rewrites_its_episodes_every_minute(tmp_path):
+    from rlcourse.runs import EpisodeLog, RunDirectory
+
+    now = [0.0]
+    run = RunDirectory(tmp_path / "run", {"algo": "dqn", "env_id": "CartPole-v1"})
+    write = run.episode_writer(every_s=60.0, clock=lambda: now[0])
+    log = EpisodeLog()
+    log.add(10, 1.0, 10, 0.1)
+    now[0] = 59.0
+    assert write(10, log) is False and not (run.path / "metrics.csv").exists()
+    now[0] = 61.0
+    assert write(10, log) is False
+    log.add(30, 2.0, 20, 0.2)
+    assert len((run.path / "metrics.csv").read_text().splitlines()) == 2  # header + 1 episode
+    now[0] = 130.0
+    write(30, log)
+    assert len((run.path / "metrics.csv").read_text().splitlines()) == 3
+
+
+def test_train_hands_the_episode_writer_to_the_trainer(tmp_path, monkeypatch):
+    from rlcourse.algos import reinforce
+
+    seen = {}
+    original = reinforce.train
+
+    def spy(config, *args, **kwargs):
+        seen.update(kwargs)
+        return original(config, *args, **kwargs)
+
+    monkeypatch.setattr(reinforce, "train", spy)
+    assert main(["train", "reinforce", "--env", "CartPole-v1", "--total-steps", "300",
+                 "--out", str(tmp_path / "r"), "--set", "hidden_sizes=8", "--no-progress"]) == 0
+    assert seen["callback"].__name__ == "write_episodes"
