@@ -38,10 +38,15 @@ DEFAULTS: dict[str, dict] = {
     "Pendulum-v1": {"total_steps": 20_000, "learning_starts": 1_000, "buffer_size": 200_000,
                     "actor_hidden_sizes": [64, 64], "critic_hidden_sizes": [64, 64],
                     "eval_interval": 2_000, "eval_episodes": 10},
+    # RL Zoo's settings (gamma 0.98, a memory of 200k, noise 0.1, 300k steps) with networks of
+    # [256, 256] instead of [400, 300] (about half the arithmetic per update); the greedy
+    # evaluations every 10k steps keep the best actor and stop at 250.
+    # notebooks/agents/td3-LunarLanderContinuous-v3 (seed 0): see lesson 07, section 7.
     "LunarLanderContinuous-v3": {"total_steps": 300_000, "learning_starts": 10_000,
-                                 "actor_hidden_sizes": [400, 300],
-                                 "critic_hidden_sizes": [400, 300], "eval_interval": 10_000,
-                                 "eval_episodes": 20},
+                                 "gamma": 0.98, "buffer_size": 200_000,
+                                 "actor_hidden_sizes": [256, 256],
+                                 "critic_hidden_sizes": [256, 256], "eval_interval": 10_000,
+                                 "eval_episodes": 20, "stop_return": 250.0},
     "BipedalWalker-v3": {"total_steps": 1_000_000, "learning_starts": 10_000,
                          "actor_hidden_sizes": [400, 300], "critic_hidden_sizes": [400, 300],
                          "eval_interval": 20_000, "eval_episodes": 10},
