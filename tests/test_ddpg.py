@@ -226,3 +226,18 @@ def test_shipped_pendulum_agents_swing_up(algo, capsys):
     assert main(["evaluate", str(run_dir), "--episodes", "20", "--seed", "10000", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["mean"] >= -200, summary  # 100 episodes: -132.55 (DDPG), -135.55 (TD3)
+
+
+@pytest.mark.parametrize("algo", ["td3"])
+def test_shipped_lunar_lander_continuous_agents_land(algo, capsys):
+    from pathlib import Path
+
+    run_dir = (Path(__file__).resolve().parents[1] / "notebooks" / "agents"
+               / f"{algo}-LunarLanderContinuous-v3")
+    config = json.loads((run_dir / "config.json").read_text())
+    defaults = (ddpg if algo == "ddpg" else td3).DEFAULTS["LunarLanderContinuous-v3"]
+    assert config["algo"] == algo and config["config"] == {**config["config"], **defaults}
+    capsys.readouterr()
+    assert main(["evaluate", str(run_dir), "--episodes", "20", "--seed", "10000", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["mean"] >= 200, summary  # 100 episodes: 252.01 (TD3)
