@@ -228,8 +228,9 @@ def test_shipped_pendulum_agents_swing_up(algo, capsys):
     assert summary["mean"] >= -200, summary  # 100 episodes: -132.55 (DDPG), -135.55 (TD3)
 
 
-@pytest.mark.parametrize("algo", ["td3"])
-def test_shipped_lunar_lander_continuous_agents_land(algo, capsys):
+# TD3 reaches the goal (>= 200); DDPG does not yet, but beats the comparison report's -71.41.
+@pytest.mark.parametrize(("algo", "threshold"), [("td3", 200.0), ("ddpg", -71.41)])
+def test_shipped_lunar_lander_continuous_agents_land(algo, threshold, capsys):
     from pathlib import Path
 
     run_dir = (Path(__file__).resolve().parents[1] / "notebooks" / "agents"
@@ -240,4 +241,4 @@ def test_shipped_lunar_lander_continuous_agents_land(algo, capsys):
     capsys.readouterr()
     assert main(["evaluate", str(run_dir), "--episodes", "20", "--seed", "10000", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["mean"] >= 200, summary  # 100 episodes: 252.01 (TD3)
+    assert summary["mean"] >= threshold, summary  # 100 episodes: 252.01 (TD3), 126.36 (DDPG)

@@ -170,10 +170,14 @@ DEFAULTS: dict[str, dict] = {
     "Pendulum-v1": {"total_steps": 20_000, "learning_starts": 1_000, "buffer_size": 200_000,
                     "actor_hidden_sizes": [64, 64], "critic_hidden_sizes": [64, 64],
                     "eval_interval": 2_000, "eval_episodes": 10},
+    # TD3's LunarLanderContinuous settings (RL Zoo's, with [256, 256] networks). Seed 0
+    # (notebooks/agents/ddpg-LunarLanderContinuous-v3) scores 126.36 +- 158.03 over 100 test
+    # episodes: its greedy evaluations swing between -145 and 162 to the end (lesson 07).
     "LunarLanderContinuous-v3": {"total_steps": 300_000, "learning_starts": 10_000,
-                                 "actor_hidden_sizes": [400, 300],
-                                 "critic_hidden_sizes": [400, 300], "eval_interval": 10_000,
-                                 "eval_episodes": 20},
+                                 "gamma": 0.98, "buffer_size": 200_000,
+                                 "actor_hidden_sizes": [256, 256],
+                                 "critic_hidden_sizes": [256, 256], "eval_interval": 10_000,
+                                 "eval_episodes": 20, "stop_return": 250.0},
 }
 
 
