@@ -49,6 +49,7 @@ benchmark: setup
 	$(BIN)/python benchmarks/ppo_vs_sb3.py
 	$(BIN)/python benchmarks/td3_vs_sb3.py
 	$(BIN)/python benchmarks/racetrack_speed.py
+	$(BIN)/python benchmarks/ddpg_speed.py
 
 lint: setup
 	$(BIN)/ruff check rlcourse tests benchmarks notebooks solutions
