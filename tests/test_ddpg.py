@@ -214,31 +214,20 @@ def test_cli_trains_evaluates_and_records_td3(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["episodes"] == 2
 
 
-@pytest.mark.parametrize("algo", ["ddpg", "td3"])
-def test_shipped_pendulum_agents_swing_up(algo, capsys):
+# Over 100 test episodes: Pendulum DDPG -132.55, TD3 -135.55 (goal -200); LunarLanderContinuous
+# TD3 252.01 (goal 200) and DDPG 126.36, which misses the goal but beats the comparison
+# report's -71.41.
+@pytest.mark.parametrize(("algo", "env_id", "threshold"), [
+    ("ddpg", "Pendulum-v1", -200.0), ("td3", "Pendulum-v1", -200.0),
+    ("td3", "LunarLanderContinuous-v3", 200.0), ("ddpg", "LunarLanderContinuous-v3", -71.41)])
+def test_shipped_agents_score_with_the_defaults_they_record(algo, env_id, threshold, capsys):
     from pathlib import Path
 
-    run_dir = Path(__file__).resolve().parents[1] / "notebooks" / "agents" / f"{algo}-Pendulum-v1"
+    run_dir = Path(__file__).resolve().parents[1] / "notebooks" / "agents" / f"{algo}-{env_id}"
     config = json.loads((run_dir / "config.json").read_text())
-    defaults = (ddpg if algo == "ddpg" else td3).DEFAULTS["Pendulum-v1"]
+    defaults = (ddpg if algo == "ddpg" else td3).DEFAULTS[env_id]
     assert config["algo"] == algo and config["config"] == {**config["config"], **defaults}
     capsys.readouterr()
     assert main(["evaluate", str(run_dir), "--episodes", "20", "--seed", "10000", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["mean"] >= -200, summary  # 100 episodes: -132.55 (DDPG), -135.55 (TD3)
-
-
-# TD3 reaches the goal (>= 200); DDPG does not yet, but beats the comparison report's -71.41.
-@pytest.mark.parametrize(("algo", "threshold"), [("td3", 200.0), ("ddpg", -71.41)])
-def test_shipped_lunar_lander_continuous_agents_land(algo, threshold, capsys):
-    from pathlib import Path
-
-    run_dir = (Path(__file__).resolve().parents[1] / "notebooks" / "agents"
-               / f"{algo}-LunarLanderContinuous-v3")
-    config = json.loads((run_dir / "config.json").read_text())
-    defaults = (ddpg if algo == "ddpg" else td3).DEFAULTS["LunarLanderContinuous-v3"]
-    assert config["algo"] == algo and config["config"] == {**config["config"], **defaults}
-    capsys.readouterr()
-    assert main(["evaluate", str(run_dir), "--episodes", "20", "--seed", "10000", "--json"]) == 0
-    summary = json.loads(capsys.readouterr().out)
-    assert summary["mean"] >= threshold, summary  # 100 episodes: 252.01 (TD3), 126.36 (DDPG)
+    assert summary["mean"] >= threshold, summary
