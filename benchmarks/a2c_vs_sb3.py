@@ -19,7 +19,7 @@ stopped; the first network that passes ends the run.
 
 from __future__ import annotations
 
-from time_to_solve import race_main
+from time_to_solve import race_actor_critic, race_main, sb3_test_callback
 
 THRESHOLD = 475.0
 TEST_EPISODES, TEST_SEED, TEST_EVERY = 100, 12345, 10_000
@@ -28,48 +28,20 @@ ZOO_STEPS, ZOO_ENVS = 500_000, 8
 
 def ours(seed: int, watch) -> dict[str, float]:
     """rlcourse's A2C with its tuned defaults, stopped at the first passing test."""
-    import gymnasium as gym
-
     from rlcourse.algos.a2c import DEFAULTS, A2CConfig, a2c_update, train
-    from rlcourse.evaluation import policy_act_fn
 
     config = A2CConfig(**{**DEFAULTS["CartPole-v1"], "seed": seed})
-    env = gym.make("CartPole-v1")
-    models = []
-
-    def update(model, optimizer, rollout, config):  # only to reach the model being trained
-        if not models:
-            models.append(model)
-        return a2c_update(model, optimizer, rollout, config)
-
-    def test(steps: int, log: object) -> bool:
-        act = policy_act_fn(models[0], env.observation_space, env.action_space, True)
-        return watch.maybe_test(steps, act)
-
-    result = train(config, progress=False, callback=test, update_fn=update)
-    end = result.evaluations[-1]["steps"] if result.evaluations else config.total_steps
-    watch.finish(end, policy_act_fn(result.model, env.observation_space, env.action_space,
-                                    True))
-    return watch.result(config.total_steps)
+    return race_actor_critic(config, train, a2c_update, "CartPole-v1", watch)
 
 
 def sb3(seed: int, watch) -> dict[str, float]:
     """Stable-Baselines3's A2C with RL Zoo's CartPole settings, stopped likewise."""
-    import numpy as np
     from stable_baselines3 import A2C
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
-
-    class Test(BaseCallback):
-        def _on_step(self) -> bool:
-            def act(obs: np.ndarray) -> np.ndarray:
-                return self.model.predict(obs, deterministic=True)[0]
-
-            return not watch.maybe_test(self.num_timesteps, act)
 
     model = A2C("MlpPolicy", make_vec_env("CartPole-v1", n_envs=ZOO_ENVS, seed=seed),
                 ent_coef=0.0, seed=seed, device="cpu", verbose=0)
-    model.learn(total_timesteps=ZOO_STEPS, callback=Test())
+    model.learn(total_timesteps=ZOO_STEPS, callback=sb3_test_callback(watch))
     return watch.result(ZOO_STEPS)
 
 

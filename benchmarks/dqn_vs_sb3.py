@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 import torch
-from time_to_solve import Stopwatch
+from time_to_solve import Stopwatch, sb3_test_callback
 
 from rlcourse.algos.dqn import (
     DEFAULTS,
@@ -80,20 +80,13 @@ def sb3(seed: int) -> dict[str, float]:
     """Train Stable-Baselines3's DQN with RL Zoo's CartPole hyperparameters, same judging."""
     import gymnasium as gym
     from stable_baselines3 import DQN
-    from stable_baselines3.common.callbacks import BaseCallback
 
     watch = Stopwatch("CartPole-v1", THRESHOLD, TEST_EVERY, EVAL_EPISODES, EVAL_SEED)
-
-    class Test(BaseCallback):
-        def _on_step(self) -> bool:
-            watch.maybe_test(self.num_timesteps,
-                             lambda obs: self.model.predict(obs, deterministic=True)[0])
-            return True
 
     start = time.perf_counter()
     model = DQN("MlpPolicy", gym.make("CartPole-v1"), seed=seed, device="cpu", verbose=0,
                 **ZOO_CARTPOLE)
-    model.learn(total_timesteps=ZOO_STEPS, callback=Test())
+    model.learn(total_timesteps=ZOO_STEPS, callback=sb3_test_callback(watch, stop=False))
     seconds = time.perf_counter() - start - watch.paused
 
     def act(obs: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ stopped; the first actor that passes ends the run.
 
 from __future__ import annotations
 
-from time_to_solve import race_main
+from time_to_solve import race_main, sb3_test_callback
 
 THRESHOLD = -200.0
 TEST_EPISODES, TEST_SEED, TEST_EVERY = 20, 12345, 1_000
@@ -56,21 +56,13 @@ def sb3(seed: int, watch) -> dict[str, float]:
     import gymnasium as gym
     import numpy as np
     from stable_baselines3 import TD3
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.noise import NormalActionNoise
-
-    class Test(BaseCallback):
-        def _on_step(self) -> bool:
-            def act(obs: np.ndarray) -> np.ndarray:
-                return self.model.predict(obs, deterministic=True)[0]
-
-            return not watch.maybe_test(self.num_timesteps, act)
 
     noise = NormalActionNoise(mean=np.zeros(1), sigma=0.1 * np.ones(1))
     model = TD3("MlpPolicy", gym.make("Pendulum-v1"), learning_starts=10_000,
                 action_noise=noise, gamma=0.98, buffer_size=200_000, learning_rate=1e-3,
                 policy_kwargs={"net_arch": [400, 300]}, seed=seed, device="cpu", verbose=0)
-    model.learn(total_timesteps=ZOO_STEPS, callback=Test())
+    model.learn(total_timesteps=ZOO_STEPS, callback=sb3_test_callback(watch))
     return watch.result(ZOO_STEPS)
 
 

@@ -59,6 +59,48 @@ class Stopwatch:
         return {"seconds": seconds, "steps": steps, "solved": True, "budget": budget}
 
 
+def sb3_test_callback(watch: Stopwatch, stop: bool = True):
+    """A Stable-Baselines3 callback that puts the model being trained to ``watch``'s test after
+    every step (the test itself runs only every ``watch.every`` steps); with ``stop``, training
+    ends at the first passing test."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Test(BaseCallback):
+        def _on_step(self) -> bool:
+            passed = watch.maybe_test(
+                self.num_timesteps, lambda obs: self.model.predict(obs, deterministic=True)[0])
+            return not (stop and passed)
+
+    return Test()
+
+
+def race_actor_critic(config, train: Callable, update: Callable, env_id: str,
+                      watch: Stopwatch) -> dict[str, float]:
+    """Train one of rlcourse's actor-critics (A2C's or PPO's ``train``, with its ``update``)
+    and test the network being trained with ``watch`` whenever episodes finish."""
+    import gymnasium as gym
+
+    from rlcourse.evaluation import policy_act_fn
+
+    env = gym.make(env_id)
+    models = []
+
+    def first_model_update(model, optimizer, rollout, config):  # to reach the model trained
+        if not models:
+            models.append(model)
+        return update(model, optimizer, rollout, config)
+
+    def test(steps: int, log: object) -> bool:
+        act = policy_act_fn(models[0], env.observation_space, env.action_space, True)
+        return watch.maybe_test(steps, act)
+
+    result = train(config, progress=False, callback=test, update_fn=first_model_update)
+    end = result.evaluations[-1]["steps"] if result.evaluations else config.total_steps
+    watch.finish(end, policy_act_fn(result.model, env.observation_space, env.action_space,
+                                    True))
+    return watch.result(config.total_steps)
+
+
 # --- whole-process races: each run in a fresh Python process -----------------------------------
 
 LAUNCH_ENV = "RLCOURSE_BENCHMARK_LAUNCH"

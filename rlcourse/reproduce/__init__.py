@@ -12,6 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+AGENTS_DIR = Path(__file__).resolve().parents[2] / "notebooks" / "agents"
+"""Where the shipped run directories that the tables test live."""
+
 
 @dataclass(frozen=True)
 class Reproduction:

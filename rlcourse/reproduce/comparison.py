@@ -20,6 +20,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from rlcourse.reproduce import AGENTS_DIR
+
 TEST_SEED = 10_000
 TASKS: dict[str, str] = {
     "flappy-bird": "Flappy Bird",
@@ -76,7 +78,6 @@ PAPER_TABLE_1: dict[str, dict[str, dict[str, float]]] = {
 gives DQN's BipedalWalkerHardcore mean as 71.1; the table's 72.13 is the figure used here."""
 
 PAPER_EPISODES = 100
-AGENTS_DIR = Path(__file__).resolve().parents[2] / "notebooks" / "agents"
 
 
 def shipped_run(algo: str, task: str) -> Path:

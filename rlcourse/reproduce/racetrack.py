@@ -13,6 +13,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from rlcourse.reproduce import AGENTS_DIR
+
 ENV_ID = "rlcourse/LapRacetrack-v0"
 TRAFFIC = (0, 3, 8)
 TEST_SEED = 10_000
@@ -21,7 +23,6 @@ PAPER_TABLE_IV: dict[str, dict[str, float]] = {
     "ddpg": {"0": 142.0, "3": 38.0, "8": 38.0},
     "a3c": {"0": 92.0, "3": 92.0, "8": 29.0},
 }
-AGENTS_DIR = Path(__file__).resolve().parents[2] / "notebooks" / "agents"
 
 
 def shipped_run(algo: str) -> Path:
