@@ -7,6 +7,14 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
+# Any pip install that resolves flappy-bird-gymnasium's requirements puts pygame back over
+# pygame-ce; this ends every install with pygame-ce alone, and checks it.
+define PYGAME_CE
+$(BIN)/python -m pip uninstall --quiet --yes pygame
+	$(BIN)/python -m pip install --quiet --force-reinstall --no-deps pygame-ce
+	$(BIN)/python -c "import pygame; assert pygame.IS_CE, 'pygame, not pygame-ce'; print('pygame-ce', pygame.version.ver)"
+endef
+
 .PHONY: setup course test notebooks release benchmark lint clean
 
 setup: $(STAMP)
@@ -19,9 +27,8 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e ".[dev,distributed]"
-	$(BIN)/python -m pip uninstall --quiet --yes pygame
-	$(BIN)/python -m pip install --quiet --force-reinstall --no-deps pygame-ce
-	$(BIN)/python -c "import pygame, torch; assert pygame.IS_CE; print('torch', torch.__version__, '| pygame-ce', pygame.version.ver)"
+	$(PYGAME_CE)
+	$(BIN)/python -c "import torch; print('torch', torch.__version__)"
 	touch $(STAMP)
 
 # Jupyter refuses to run as root unless told to (containers and CI machines run as root).
@@ -44,6 +51,7 @@ benchmark: setup
 	$(BIN)/python benchmarks/replay_memory.py
 	$(BIN)/python benchmarks/grading_sandbox.py
 	$(BIN)/pip install -q -e ".[benchmark]"
+	$(PYGAME_CE)
 	$(BIN)/python benchmarks/dqn_vs_sb3.py
 	$(BIN)/python benchmarks/a2c_vs_sb3.py
 	$(BIN)/python benchmarks/ppo_vs_sb3.py

@@ -57,8 +57,40 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
+def _network_states(payload: dict[str, Any]) -> list[dict[str, Any]]:
+    networks = payload.get("networks")
+    if not isinstance(networks, dict):
+        return []
+    return [entry["state"] for entry in networks.values()
+            if isinstance(entry, dict) and isinstance(entry.get("state"), dict)]
+
+
+def with_half_precision_weights(payload: dict[str, Any]) -> dict[str, Any]:
+    """A copy of the checkpoint whose networks' float32 tensors are stored as float16.
+
+    Half the bytes on disk; ``load_checkpoint`` turns them back into float32, so every loader
+    works unchanged. Each weight ``w`` becomes ``fp32(fp16(w))``: a relative rounding of at
+    most 2^-11, which may or may not change what a greedy policy does, so a shipped agent is
+    halved only where its test episodes come out the same (``rlcourse.tools.half_precision``).
+    Other tensors (e.g. running statistics in float64) and plain data are kept as they are.
+    """
+    if not isinstance(payload, dict) or "networks" not in payload:
+        raise ValueError("expected a checkpoint of the shape {'algo', 'config', 'networks': "
+                         "{name: {'spec', 'state'}}}")
+    halved = dict(payload)
+    halved["networks"] = {
+        name: {**entry, "state": {key: value.half() if isinstance(value, torch.Tensor)
+                                  and value.dtype == torch.float32 else value
+                                  for key, value in entry["state"].items()}}
+        for name, entry in payload["networks"].items()}
+    return halved
+
+
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """Load a checkpoint with ``weights_only=True``; a clear error if it is missing or unsafe."""
+    """Load a checkpoint with ``weights_only=True``; a clear error if it is missing or unsafe.
+
+    Weights stored in half precision (``with_half_precision_weights``) come back as float32.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}: expected a model.pt written by training")
@@ -71,4 +103,8 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         ) from None
     if not isinstance(payload, dict):
         raise ValueError(f"{path} holds a {type(payload).__name__}, expected a checkpoint dict")
+    for state in _network_states(payload):
+        for key, value in state.items():
+            if isinstance(value, torch.Tensor) and value.dtype == torch.float16:
+                state[key] = value.float()
     return payload
