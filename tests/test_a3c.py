@@ -79,6 +79,21 @@ def test_optimizer_statistics_live_in_shared_memory(name, keys):
     assert after["step"] == before["step"] + 1 and after["step"].is_shared()
 
 
+@pytest.mark.parametrize("name,names", [("rmsprop", ("square_avg",)),
+                                        ("adam", ("exp_avg", "exp_avg_sq"))])
+def test_a_students_share_function_makes_the_shared_statistics(name, names):
+    calls = []
+
+    def students_share(optimizer, statistics):  # lesson 06's exercise 1 plugs in here
+        calls.append(statistics)
+        return a3c.share_optimizer_state(optimizer, statistics)
+
+    model = ActorCritic(spec()).share_memory()
+    optimizer = make_shared_optimizer(model, A3CConfig(optimizer=name), share=students_share)
+    assert calls == [names]
+    assert all(t.is_shared() for t in optimizer.state[next(model.parameters())].values())
+
+
 def test_worker_rollout_stops_at_t_max_or_the_end_of_an_episode():
     envs = make_vector_env("CartPole-v1", 1, env_kwargs={"max_episode_steps": 7})
     stepper = VectorStepper(envs, seed=0, obs_dtype=np.float32)

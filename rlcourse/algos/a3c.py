@@ -182,16 +182,24 @@ def share_optimizer_state(optimizer: torch.optim.Optimizer,
     return optimizer
 
 
-def make_shared_optimizer(model: nn.Module, config: A3CConfig) -> torch.optim.Optimizer:
+def make_shared_optimizer(model: nn.Module, config: A3CConfig,
+                          share: Callable[[torch.optim.Optimizer, tuple[str, ...]],
+                                          torch.optim.Optimizer] | None = None
+                          ) -> torch.optim.Optimizer:
     """Shared RMSProp (``g <- alpha g + (1 - alpha) grad^2``, ``theta <- theta - lr grad /
-    sqrt(g + eps)``, with ``g`` shared by all workers: the paper's choice) or shared Adam."""
+    sqrt(g + eps)``, with ``g`` shared by all workers: the paper's choice) or shared Adam.
+
+    ``share(optimizer, names)`` puts the statistics in shared memory (default
+    ``share_optimizer_state``; lesson 06's exercise passes the student's own).
+    """
+    share = share or share_optimizer_state
     if config.optimizer == "rmsprop":
         optimizer = torch.optim.RMSprop(model.parameters(), lr=config.learning_rate,
                                         alpha=config.rmsprop_alpha, eps=config.rmsprop_eps,
                                         foreach=False)
-        return share_optimizer_state(optimizer, ("square_avg",))
+        return share(optimizer, ("square_avg",))
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, foreach=False)
-    return share_optimizer_state(optimizer, ("exp_avg", "exp_avg_sq"))
+    return share(optimizer, ("exp_avg", "exp_avg_sq"))
 
 
 # --- one worker's rollout and update -------------------------------------------------------------
