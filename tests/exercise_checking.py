@@ -8,7 +8,7 @@ import json
 import numpy as np
 
 from rlcourse.exercises import get_exercise, run_check
-from rlcourse.exercises.check import NOT_IMPLEMENTED, format_report
+from rlcourse.exercises.check import NOT_IMPLEMENTED, PASSED, format_report
 from rlcourse.exercises.spec import WrongOutput
 from rlcourse.grading import grade
 
@@ -63,6 +63,36 @@ def assert_diagnosed(name, fn, *phrases, hint=None):
         assert ("hint:" in text) == hint, text
     assert loses_points(name, fn)
     return text
+
+
+def assert_reference_passes(name, seeds=(0,)):
+    """The reference solution passes every fixed case and the random cases drawn with each
+    seed."""
+    exercise = get_exercise(name)
+    cases = exercise.cases()
+    for seed in seeds:
+        cases += exercise.random_cases(np.random.default_rng(seed))
+    results = run_check(exercise, exercise.reference, cases)
+    assert [r.message for r in results if r.status != PASSED] == []
+
+
+def assert_full_marks(name, fn):
+    """A correct solution written independently of the reference passes the visible check and
+    gets every point from the grader."""
+    assert report(name, fn).startswith("✓")
+    assert grader_score(name, fn, seed=1) == 1.0
+
+
+def assert_each_wrong_answer_explained(name, answers):
+    """Each typical wrong answer to a question fails with an explanation of its own and no
+    points."""
+    texts = set()
+    for answer in answers:
+        text = report(name, lambda answer=answer: answer)
+        assert text.startswith("✗") and "is not right" in text, text
+        texts.add(text.split("\n")[-1])
+        assert grader_score(name, lambda answer=answer: answer) == 0.0
+    assert len(texts) == len(answers)
 
 
 def assert_blank_says_not_implemented(name):

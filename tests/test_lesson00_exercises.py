@@ -3,7 +3,12 @@ implementations and answers fail the visible check with their own diagnosis and 
 with the grader's own judging code."""
 
 import pytest
-from exercise_checking import assert_diagnosed, grader_score, report
+from exercise_checking import (
+    assert_diagnosed,
+    assert_each_wrong_answer_explained,
+    grader_score,
+    report,
+)
 
 from rlcourse.exercises import exercises_for_lesson, get_exercise, run_check
 from rlcourse.exercises.check import PASSED
@@ -87,10 +92,4 @@ QUESTION_MISTAKES = {
 
 @pytest.mark.parametrize("name", sorted(QUESTION_MISTAKES))
 def test_every_typical_wrong_answer_gets_its_own_explanation(name):
-    texts = set()
-    for answer in QUESTION_MISTAKES[name]:
-        text = report(name, lambda answer=answer: answer)
-        assert text.startswith("✗") and "is not right" in text, text
-        texts.add(text.split("\n")[-1])
-        assert grader_score(name, lambda answer=answer: answer) == 0.0
-    assert len(texts) == len(QUESTION_MISTAKES[name])
+    assert_each_wrong_answer_explained(name, QUESTION_MISTAKES[name])

@@ -8,6 +8,9 @@ import torch
 from exercise_checking import (
     assert_blank_says_not_implemented,
     assert_diagnosed,
+    assert_each_wrong_answer_explained,
+    assert_full_marks,
+    assert_reference_passes,
     grader_score,
     report,
 )
@@ -103,10 +106,7 @@ def make_iteration(ignore_truncation=False, sign=1.0, mean_over_steps=False, zer
 
 @pytest.mark.parametrize("name", NAMES)
 def test_references_pass_fixed_and_random_cases(name):
-    exercise = get_exercise(name)
-    cases = exercise.cases() + exercise.random_cases(np.random.default_rng(0))
-    results = run_check(exercise, exercise.reference, cases)
-    assert [r.message for r in results if r.status != PASSED] == []
+    assert_reference_passes(name)
 
 
 def test_lesson_has_the_issue_s_exercises():
@@ -122,8 +122,7 @@ def test_lesson_has_the_issue_s_exercises():
     ("reinforce_iteration", make_iteration()),
 ])
 def test_independent_solutions_pass_with_full_marks(name, fn):
-    assert report(name, fn).startswith("✓")
-    assert grader_score(name, fn, seed=1) == 1.0
+    assert_full_marks(name, fn)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -322,13 +321,7 @@ QUESTION_MISTAKES = {
 
 @pytest.mark.parametrize("name", sorted(QUESTION_MISTAKES))
 def test_every_typical_wrong_answer_gets_its_own_explanation(name):
-    texts = set()
-    for answer in QUESTION_MISTAKES[name]:
-        text = report(name, lambda answer=answer: answer)
-        assert text.startswith("✗") and "is not right" in text, text
-        texts.add(text.split("\n")[-1])
-        assert grader_score(name, lambda answer=answer: answer) == 0.0
-    assert len(texts) == len(QUESTION_MISTAKES[name])
+    assert_each_wrong_answer_explained(name, QUESTION_MISTAKES[name])
 
 
 def test_questions_reject_answers_of_the_wrong_kind():

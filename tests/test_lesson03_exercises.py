@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from exercise_checking import loses_points
+from exercise_checking import assert_reference_passes, loses_points
 
 from rlcourse.algos.dqn import DQNConfig, bootstrapped_target, dqn_update, train
 from rlcourse.exercises import check, get_exercise, run_check
@@ -35,12 +35,7 @@ def failing_check_output(name, fn, capsys):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_references_pass_fixed_and_random_cases(name):
-    exercise = get_exercise(name)
-    cases = exercise.cases()
-    for seed in range(3):
-        cases += exercise.random_cases(np.random.default_rng(seed))
-    results = run_check(exercise, exercise.reference, cases)
-    assert [r.message for r in results if r.status != PASSED] == []
+    assert_reference_passes(name, seeds=range(3))
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -2,19 +2,19 @@
 at least three typical wrong implementations fail the visible check with their own diagnosis
 and lose points with the grader's own judging code."""
 
-import numpy as np
 import pytest
 import torch
 from exercise_checking import (
     assert_blank_says_not_implemented,
     assert_diagnosed,
-    grader_score,
+    assert_each_wrong_answer_explained,
+    assert_full_marks,
+    assert_reference_passes,
     report,
 )
 
 from rlcourse.algos import a3c
-from rlcourse.exercises import exercises_for_lesson, get_exercise, run_check
-from rlcourse.exercises.check import PASSED
+from rlcourse.exercises import exercises_for_lesson, get_exercise
 from rlcourse.exercises.lesson06 import _attached_advantage_update, _call_a3c_update
 
 LESSON = "06_a3c"
@@ -111,10 +111,7 @@ def make_update(hand_over=True, bootstrap_terminal=False, bootstrap_truncated=Tr
 
 @pytest.mark.parametrize("name", NAMES)
 def test_references_pass_fixed_and_random_cases(name):
-    exercise = get_exercise(name)
-    cases = exercise.cases() + exercise.random_cases(np.random.default_rng(0))
-    results = run_check(exercise, exercise.reference, cases)
-    assert [r.message for r in results if r.status != PASSED] == []
+    assert_reference_passes(name)
 
 
 def test_lesson_has_the_issue_s_exercises():
@@ -127,8 +124,7 @@ def test_lesson_has_the_issue_s_exercises():
     ("a3c_update", make_update()),
 ])
 def test_independent_solutions_pass_with_full_marks(name, fn):
-    assert report(name, fn).startswith("✓")
-    assert grader_score(name, fn, seed=1) == 1.0
+    assert_full_marks(name, fn)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -249,13 +245,7 @@ QUESTION_MISTAKES = {
 
 @pytest.mark.parametrize("name", sorted(QUESTION_MISTAKES))
 def test_every_typical_wrong_answer_gets_its_own_explanation(name):
-    texts = set()
-    for answer in QUESTION_MISTAKES[name]:
-        text = report(name, lambda answer=answer: answer)
-        assert text.startswith("✗") and "is not right" in text, text
-        texts.add(text.split("\n")[-1])
-        assert grader_score(name, lambda answer=answer: answer) == 0.0
-    assert len(texts) == len(QUESTION_MISTAKES[name])
+    assert_each_wrong_answer_explained(name, QUESTION_MISTAKES[name])
 
 
 def test_the_n_step_question_has_the_number_the_package_gives():
