@@ -5,6 +5,8 @@
     rlcourse video DIR --out FILE.mp4
     rlcourse reproduce --list | ID [--quick] [--json] [--out DIR]
                        [--train [--dry-run] [--backend processes|ray] [--address ADDRESS]]
+    rlcourse reproduce learning-curves --env ENV_ID --out DIR [--seeds 0 1 2 3 4]
+                       [--algos ALGO[:key=value,...] ...] [--episodes N] [--slim] [--quick]
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import argparse
 import dataclasses
 import json
 import shlex
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -68,21 +71,64 @@ def _train(args: argparse.Namespace) -> int:
     run = RunDirectory(out, {"algo": args.algo, "env_id": args.env, "seed": config.seed,
                              "quick": is_quick(), "config": dataclasses.asdict(config),
                              "command": shlex.join(["rlcourse", *args.argv])})
-    hooks: dict[str, Any] = {"callback": run.episode_writer()}
+    write_episodes = run.episode_writer()
+    stop = _StopOnCtrlC()
+    last_steps = 0
+
+    def callback(steps: int, log: Any) -> bool:
+        nonlocal last_steps
+        last_steps = steps
+        return write_episodes(steps, log) or stop.requested
+
+    hooks: dict[str, Any] = {"callback": callback}
     if getattr(config, "eval_interval", 0):
         hooks["on_best"] = run.save_best
     try:
-        result = algorithm.train()(config, progress=None if args.progress else False, **hooks)
+        with stop:
+            result = algorithm.train()(config, progress=None if args.progress else False,
+                                       **hooks)
     except TrainingFailed as error:
         kept = f"; the best network so far is in {out / 'model.pt'}" if (
             out / "model.pt").exists() else ""
         print(f"rlcourse train: error: {error}{kept}", file=sys.stderr)
         return 1
+    if stop.requested:
+        run.config["stopped_early_at_step"] = last_steps
     run.finish(result, f"{args.algo} on {args.env}")
     print(f"trained {args.algo} on {args.env} for {result.log.steps[-1] if result.log.steps else 0}"
           f" steps in {result.wall_s:.1f} s; mean return of the last 100 episodes "
           f"{result.log.recent_mean():.2f}; wrote {out}")
+    if stop.requested:
+        print(f"rlcourse train: stopped by Ctrl-C at step {last_steps} of "
+              f"{config.total_steps}; the run directory {out} is complete", file=sys.stderr)
+        return 130  # the shell's code for Ctrl-C: the budget was not spent (a sweep stops too)
     return 0
+
+
+class _StopOnCtrlC:
+    """While entered, the first Ctrl-C (SIGINT) asks the training to stop at its next report,
+    as if its budget were spent, so the run directory is written whole; a second Ctrl-C
+    interrupts at once. A process that ignores SIGINT (a background job) keeps ignoring it."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: Any = None
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.requested = True
+        print("rlcourse train: stopping at the next episode's end (Ctrl-C again to interrupt)",
+              file=sys.stderr)
+        signal.signal(signal.SIGINT, self._previous)
+
+    def __enter__(self) -> _StopOnCtrlC:
+        self._previous = signal.getsignal(signal.SIGINT)
+        if self._previous is not signal.SIG_IGN:
+            signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._previous is not signal.SIG_IGN:
+            signal.signal(signal.SIGINT, self._previous)
 
 
 def _action_space(gym: Any, env_id: str) -> Any:
@@ -160,6 +206,28 @@ def _reproduce(args: argparse.Namespace) -> int:
         reproduction = get_reproduction(args.id)
     except KeyError as error:
         raise UsageError(error.args[0]) from None
+    options = {name: getattr(args, name) for name in ("env", "seeds", "algos", "episodes",
+                                                      "slim")
+               if getattr(args, name) is not None and getattr(args, name) is not False}
+    unknown = [name for name in options if name not in reproduction.options]
+    if unknown:
+        raise UsageError(f"--{unknown[0]} applies to learning-curves, not {args.id}")
+    if "env" in reproduction.options:
+        if args.train or args.dry_run or args.backend or args.address:
+            raise UsageError(f"{args.id} trains its agents itself: --train, --dry-run, "
+                             "--backend and --address do not apply")
+        from rlcourse.reproduce.learning_curves import check_options
+
+        if args.env is None:
+            raise UsageError(f"{args.id} needs --env, e.g. --env CartPole-v1")
+        if args.out is None:
+            raise UsageError(f"{args.id} needs --out DIR, the folder for the run directories "
+                             "and summary.json")
+        try:
+            check_options(args.env, args.seeds or (0, 1, 2, 3, 4), args.algos, args.episodes,
+                          args.quick or is_quick())
+        except ValueError as error:
+            raise UsageError(str(error)) from None
     if args.address and args.backend != "ray":
         raise UsageError("--address applies to --backend ray")
     if (args.backend or args.address) and not (args.train or args.dry_run):
@@ -183,8 +251,9 @@ def _reproduce(args: argparse.Namespace) -> int:
                   "the table was not built", file=sys.stderr)
             return 1
     try:
-        results = run_reproduction(args.id, quick=args.quick or is_quick(), out_dir=args.out)
-    except (FileNotFoundError, ValueError) as error:
+        results = run_reproduction(args.id, quick=args.quick or is_quick(), out_dir=args.out,
+                                   **options)
+    except (FileNotFoundError, ValueError, RuntimeError) as error:
         print(f"rlcourse reproduce: error: {error}", file=sys.stderr)
         return 1
     table = reproduction.format(results)
@@ -247,7 +316,19 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--list", action="store_true")
     reproduce.add_argument("--quick", action="store_true")
     reproduce.add_argument("--json", action="store_true")
-    reproduce.add_argument("--out", help="folder for the figure")
+    reproduce.add_argument("--out", help="folder for the figure (learning-curves: for the run "
+                           "directories and summary.json)")
+    reproduce.add_argument("--env", help="learning-curves: the Gymnasium id to train on")
+    reproduce.add_argument("--seeds", type=int, nargs="+",
+                           help="learning-curves: the training seeds (default 0 1 2 3 4)")
+    reproduce.add_argument("--algos", nargs="+", metavar="ALGO[:key=value,...]",
+                           help="learning-curves: the algorithms (default: every one with tuned "
+                           "defaults for --env), each optionally with --set overrides")
+    reproduce.add_argument("--episodes", type=int,
+                           help="learning-curves: greedy test episodes per run (default 100)")
+    reproduce.add_argument("--slim", action="store_true",
+                           help="learning-curves: keep only config.json, metrics.csv and model.pt "
+                           "of each run")
     reproduce.add_argument("--train", action="store_true",
                            help="first retrain the table's agents with the commands their run "
                            "directories recorded (a failed training keeps the shipped agent)")

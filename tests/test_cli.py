@@ -117,16 +117,66 @@ def test_a_long_run_rewrites_its_episodes_every_minute(tmp_path):
 
 
 def test_train_hands_the_episode_writer_to_the_trainer(tmp_path, monkeypatch):
-    from rlcourse.algos import reinforce
+    from rlcourse.runs import RunDirectory
 
-    seen = {}
-    original = reinforce.train
+    calls = []
 
-    def spy(config, *args, **kwargs):
-        seen.update(kwargs)
-        return original(config, *args, **kwargs)
+    def episode_writer(self, every_s=60.0):
+        def record(steps, log):
+            calls.append(steps)
+            return False
+        return record
 
-    monkeypatch.setattr(reinforce, "train", spy)
+    monkeypatch.setattr(RunDirectory, "episode_writer", episode_writer)
     assert main(["train", "reinforce", "--env", "CartPole-v1", "--total-steps", "300",
                  "--out", str(tmp_path / "r"), "--set", "hidden_sizes=8", "--no-progress"]) == 0
-    assert seen["callback"].__name__ == "write_episodes"
+    assert calls and calls == sorted(calls)  # the trainer's reports reach the episode writer
+
+
+def test_ctrl_c_stops_a_training_whose_run_directory_is_then_complete(tmp_path, capsys,
+                                                                      monkeypatch):
+    import os
+    import signal
+
+    from rlcourse.runs import RunDirectory
+
+    def episode_writer(self, every_s=60.0):
+        def press_ctrl_c_once(steps, log):
+            if steps > 5_000 and not pressed:
+                pressed.append(steps)
+                os.kill(os.getpid(), signal.SIGINT)
+            return False
+        return press_ctrl_c_once
+
+    pressed: list[int] = []
+    monkeypatch.setattr(RunDirectory, "episode_writer", episode_writer)
+    # A suite started in the background inherits SIGINT ignored; a terminal's Ctrl-C meets
+    # Python's default handler, which is what a student has.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    out = tmp_path / "stopped"
+    try:
+        code = main(["train", "reinforce", "--env", "CartPole-v1", "--seed", "0",
+                     "--total-steps", "100000000", "--out", str(out), "--no-progress"])
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    err = capsys.readouterr().err
+    assert code == 130 and "stopped by Ctrl-C at step" in err
+    config = json.loads((out / "config.json").read_text())
+    assert pressed and config["stopped_early_at_step"] >= pressed[0]
+    assert config["stopped_early_at_step"] < 100_000
+    assert config["train_wall_s"] > 0
+    assert (out / "curve.png").is_file() and (out / "metrics.csv").is_file()
+    assert main(["evaluate", str(out), "--episodes", "2", "--json"]) == 0
+
+
+def test_a_training_that_ignores_sigint_keeps_ignoring_it(tmp_path):
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        assert main(["train", "reinforce", "--env", "CartPole-v1", "--total-steps", "2000",
+                     "--out", str(tmp_path / "run"), "--no-progress"]) == 0
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -29,6 +29,9 @@ class Reproduction:
     agents: str | None = None
     """A function of the same module listing the run directories of the trained agents the
     reproduction reads (``rlcourse reproduce ID --train`` retrains them)."""
+    options: tuple[str, ...] = ()
+    """Keyword arguments of the runner besides ``quick`` and ``out_dir`` (the command line's
+    ``--env``, ``--seeds``, ... of the same names)."""
 
     def runner(self) -> Callable[..., dict[str, Any]]:
         """The ``run(quick: bool, out_dir: Path | None) -> dict`` function."""
@@ -68,6 +71,11 @@ REPRODUCTIONS: dict[str, Reproduction] = {
                      "DQN/A3C/DDPG comparison report Table 1: max / mean / std over 100 test "
                      "episodes",
                      "rlcourse.reproduce.comparison", "table_1", "format_table", "agent_dirs"),
+        Reproduction("learning-curves",
+                     "Every algorithm on one environment with the same seeds: learning curves "
+                     "and 100-episode tests (--env, --seeds, --algos, --out)",
+                     "rlcourse.reproduce.learning_curves", "learning_curves", "format_summary",
+                     options=("env", "seeds", "algos", "episodes", "slim")),
     ]
 }
 
@@ -81,9 +89,16 @@ def get_reproduction(reproduction_id: str) -> Reproduction:
 
 
 def run_reproduction(reproduction_id: str, quick: bool = False,
-                     out_dir: str | Path | None = None) -> dict[str, Any]:
-    """Run one reproduction and return its results as plain data."""
+                     out_dir: str | Path | None = None, **options: Any) -> dict[str, Any]:
+    """Run one reproduction and return its results as plain data; ``options`` are the
+    keyword arguments its ``options`` names (a ValueError for any other)."""
     reproduction = get_reproduction(reproduction_id)
+    unknown = sorted(set(options) - set(reproduction.options))
+    if unknown:
+        raise ValueError(f"{reproduction_id} takes no option {unknown[0]!r}"
+                         + (f"; it takes {', '.join(reproduction.options)}"
+                            if reproduction.options else ""))
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
-    return reproduction.runner()(quick=quick, out_dir=None if out_dir is None else Path(out_dir))
+    return reproduction.runner()(quick=quick, out_dir=None if out_dir is None else Path(out_dir),
+                                 **options)
