@@ -1,0 +1,202 @@
+"""Lesson 09's exercises: the references and independent solutions pass, and for every exercise
+at least three typical wrong implementations fail the visible check with their own diagnosis
+and lose points with the grader's own judging code. The numeric questions' answers come from
+the stored sweep."""
+
+import math
+
+import numpy as np
+import pytest
+from exercise_checking import (
+    assert_blank_says_not_implemented,
+    assert_diagnosed,
+    assert_each_wrong_answer_explained,
+    assert_full_marks,
+    assert_reference_passes,
+    report,
+)
+
+from rlcourse.exercises import exercises_for_lesson, get_exercise, lesson09
+from rlcourse.statistics import iqm
+
+LESSON = "09_comparison"
+NAMES = [e.name for e in exercises_for_lesson(LESSON)]
+
+
+# --- independent solutions, as a student would write them, with flags for the usual slips ----
+
+def make_iqm(pool=True, cut="floor", sort=True, sides="both"):
+    def interquartile_mean(scores):
+        scores = np.asarray(scores, dtype=float)
+        values = scores.reshape(-1) if pool else scores.mean(axis=1)
+        n = len(values)
+        k = {"floor": n // 4, "ceil": math.ceil(n / 4)}[cut]
+        ordered = np.sort(values) if sort else values
+        low = k if sides in ("both", "low") else 0
+        high = n - k if sides in ("both", "high") else n
+        return float(np.mean(ordered[low:high]))
+    return interquartile_mean
+
+
+def make_bootstrap(within=True, tails="two", percents=True, point="scores", draw="array",
+                   iqm_fn=None):
+    """A student's bootstrap (about 20 lines); each flag plants one typical mistake."""
+    trimmed = iqm_fn or make_iqm()
+
+    def bootstrap_intervals(scores, n_resamples, confidence, seed):
+        scores = np.asarray(scores, dtype=float)
+        runs, episodes = scores.shape
+        rng = np.random.default_rng(seed)
+        if not within:
+            flat = scores.reshape(-1)
+            copies = flat[rng.integers(0, flat.size, size=(n_resamples, flat.size))]
+            copies = copies.reshape(n_resamples, runs, episodes)
+        elif draw == "array":
+            index = rng.integers(0, episodes, size=(n_resamples, runs, episodes))
+            copies = np.take_along_axis(np.broadcast_to(scores, index.shape), index, axis=2)
+        else:
+            copies = np.empty((n_resamples, runs, episodes))
+            for b in range(n_resamples):
+                for i in range(runs):
+                    copies[b, i] = scores[i, rng.integers(0, episodes, size=episodes)]
+        alpha = 1 - confidence
+        q = [alpha / 2, 1 - alpha / 2] if tails == "two" else [alpha, 1 - alpha]
+        q = [100 * p for p in q] if percents else q
+        result = {}
+        for name, statistic in (("mean", np.mean), ("iqm", trimmed)):
+            values = np.array([statistic(copy) for copy in copies])
+            estimate = statistic(scores) if point == "scores" else values.mean()
+            low, high = np.percentile(values, q)
+            result[name] = [float(estimate), float(low), float(high)]
+        return result
+    return bootstrap_intervals
+
+
+# --- every exercise --------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", NAMES)
+def test_references_pass_fixed_and_random_cases(name):
+    assert_reference_passes(name)
+
+
+def test_lesson_has_the_issue_s_exercises():
+    assert {"interquartile_mean", "bootstrap_intervals"} <= set(NAMES)
+    assert sum(name.startswith("q_") for name in NAMES) >= 3
+
+
+@pytest.mark.parametrize("name, fn", [
+    ("interquartile_mean", make_iqm()),
+    ("bootstrap_intervals", make_bootstrap()),
+])
+def test_independent_solutions_pass_with_full_marks(name, fn):
+    assert_full_marks(name, fn)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_blank_says_not_implemented(name):
+    assert_blank_says_not_implemented(name)
+
+
+# --- interquartile_mean ----------------------------------------------------------------------
+
+def test_iqm_cases_hold_sizes_that_floor_and_ceil_split_one_score_and_one_run():
+    sizes = [np.array(c.inputs["scores"]).size for c in get_exercise("interquartile_mean").cases()]
+    assert any(n % 4 for n in sizes) and 1 in sizes
+    assert any(len(c.inputs["scores"]) == 1 for c in get_exercise("interquartile_mean").cases())
+
+
+@pytest.mark.parametrize("fn, phrases", [
+    (make_iqm(pool=False), ["IQM of the runs' means"]),
+    (make_iqm(cut="ceil"), ["ceil(N / 4)"]),
+    (make_iqm(sort=False), ["without sorting"]),
+    (make_iqm(sides="low"), ["only the lowest quarter"]),
+    (make_iqm(sides="high"), ["only the highest quarter"]),
+    (lambda scores: float(np.median(scores)), ["the median"]),
+    (lambda scores: float(np.mean(scores)), ["plain mean"]),
+    (lambda scores: float(np.mean([make_iqm()(run[None]) for run in scores])),
+     ["each run's own IQM"]),
+])
+def test_iqm_slips_are_diagnosed(fn, phrases):
+    assert_diagnosed("interquartile_mean", fn, *phrases)
+
+
+def test_an_iqm_that_returns_an_array_is_told_so():
+    assert_diagnosed("interquartile_mean", lambda scores: np.sort(scores, axis=None),
+                     "should be a number")
+
+
+# --- bootstrap_intervals ---------------------------------------------------------------------
+
+def test_bootstrap_cases_hold_one_run_one_episode_per_run_and_constant_scores():
+    cases = get_exercise("bootstrap_intervals").cases()
+    shapes = [np.array(c.inputs["scores"]).shape for c in cases]
+    assert any(runs == 1 for runs, _ in shapes) and any(episodes == 1 for _, episodes in shapes)
+    assert len({c.inputs["confidence"] for c in cases}) >= 3
+    assert any(len(set(np.ravel(c.inputs["scores"]))) == 1 for c in cases)
+
+
+@pytest.mark.parametrize("fn, phrases", [
+    (make_bootstrap(within=False), ["resampled the episodes across runs"]),
+    (make_bootstrap(tails="one"), ["(1 - c) from each tail"]),
+    (make_bootstrap(percents=False), ["np.percentile takes percents"]),
+    (make_bootstrap(point="bootstrap"), ["average of the bootstrap values"]),
+    (make_bootstrap(iqm_fn=make_iqm(pool=False)), ["make interquartile_mean pass its check"]),
+])
+def test_bootstrap_slips_are_diagnosed(fn, phrases):
+    assert_diagnosed("bootstrap_intervals", fn, *phrases)
+
+
+def test_drawing_the_index_one_run_at_a_time_gives_the_same_stream_and_passes():
+    assert report("bootstrap_intervals", make_bootstrap(draw="loop")).startswith("✓")
+
+
+def test_a_bootstrap_that_resamples_whole_runs_is_told_so():
+    def runs_instead(scores, n_resamples, confidence, seed):
+        scores = np.asarray(scores, dtype=float)
+        rng = np.random.default_rng(seed)
+        copies = scores[rng.integers(0, len(scores), size=(n_resamples, len(scores)))]
+        q = [50 * (1 - confidence), 50 * (1 + confidence)]
+        return {name: [float(f(scores)), *map(float, np.percentile([f(c) for c in copies], q))]
+                for name, f in (("mean", np.mean), ("iqm", iqm))}
+
+    assert_diagnosed("bootstrap_intervals", runs_instead, "resampled whole runs")
+
+
+def test_a_bootstrap_returning_the_wrong_kind_is_told_so():
+    assert_diagnosed("bootstrap_intervals", lambda *args: (1.0, 2.0), "should return a dict")
+    assert_diagnosed("bootstrap_intervals", lambda *args: {"mean": [1.0, 0.0, 2.0]},
+                     "lacks 'iqm'")
+    assert_diagnosed("bootstrap_intervals",
+                     lambda *args: {"mean": [1.0, 2.0], "iqm": [1.0, 0.0, 2.0]},
+                     "[estimate, low, high] (3 numbers)")
+
+
+# --- questions ---------------------------------------------------------------------------------
+
+def test_the_numeric_questions_come_from_the_stored_sweep():
+    summary = lesson09.stored_sweep()
+    assert summary is not None, "notebooks/agents/comparison-CartPole-v1/summary.json is missing"
+    scores = np.array([run["test_returns"] for run in summary["algos"]["actor-critic"]["runs"]])
+    low = lesson09._reference_bootstrap(scores, 2_000, 0.95, 0)["mean"][1]
+    assert get_exercise("q_actor_critic_low").reference() == pytest.approx(low)
+    assert report("q_actor_critic_low", make_bootstrap()(scores, 2_000, 0.95, 0)["mean"][1]
+                  .__float__).startswith("✓")
+    seconds = [run["seconds_to_threshold"] for run in summary["algos"]["dqn"]["runs"]]
+    seconds = [np.inf if s is None else s for s in seconds]
+    assert get_exercise("q_dqn_seconds").reference() == pytest.approx(np.median(seconds))
+
+
+QUESTION_MISTAKES = {
+    "q_narrow_interval": ["a", "c", "d"],
+    "q_which_when": ["a", "b", "d"],
+}
+
+
+@pytest.mark.parametrize("name", sorted(QUESTION_MISTAKES))
+def test_every_typical_wrong_answer_gets_its_own_explanation(name):
+    assert_each_wrong_answer_explained(name, QUESTION_MISTAKES[name])
+
+
+def test_the_interval_question_names_the_runs_resampling_slip():
+    wrong = lesson09.stored_interval("actor-critic", resample="runs")
+    assert "resampled whole runs" in report("q_actor_critic_low", lambda: wrong)
