@@ -338,7 +338,9 @@ def test_shipped_flappy_bird_agents_pass_pipes(name, episodes, least_mean_pipes,
     assert summary["score"]["mean"] >= least_mean_pipes, summary
 
 
-@pytest.mark.parametrize("name", sorted(p.name for p in AGENTS.iterdir() if p.is_dir()))
+# Every run directory (the sweeps and tables of lesson 09 are folders of another kind).
+@pytest.mark.parametrize("name", sorted(p.name for p in AGENTS.iterdir()
+                                        if (p / "config.json").is_file()))
 def test_every_shipped_agent_makes_a_video(name, tmp_path, capsys):
     out = tmp_path / f"{name}.mp4"
     assert main(["video", str(AGENTS / name), "--out", str(out), "--max-steps", "30"]) == 0

@@ -1,6 +1,7 @@
 """The algorithm layer's refactors change no result: fixed seeds give the pinned numbers.
 
-The pins in ``tests/data/refactor_pins.json`` were written by ``tests/refactor_pins.py`` on the
+The pins (``tests/data/refactor_pins.json``, and the AVX2 machines' file beside it: see
+``tests/refactor_pins.py``) were written by ``tests/refactor_pins.py`` on the
 code before the shared trainer pieces (``rlcourse.training``) were split out of ``dqn.py``.
 They cover REINFORCE with and without a Gaussian policy, DQN with hard and soft target
 updates, Double / Dueling / n-step targets, keep-best evaluation and the pixel memory.
