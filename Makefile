@@ -36,7 +36,7 @@ course: setup
 	$(BIN)/jupyter lab notebooks/ $$([ "$$(id -u)" = 0 ] && echo --allow-root)
 
 test: setup
-	RLCOURSE_QUICK=1 MPLBACKEND=Agg $(BIN)/python -m pytest --nbval-lax -q
+	RLCOURSE_QUICK=1 MPLBACKEND=Agg $(BIN)/python -m pytest --nbval-lax -q --durations=25
 
 # Re-execute the lecture notebooks in full mode (outputs are committed).
 notebooks: setup

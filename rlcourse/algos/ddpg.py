@@ -163,6 +163,13 @@ class DDPGConfig:
 ACTION_SPACES = ("box",)
 """A deterministic actor needs continuous (``Box``) actions."""
 
+# The BipedalWalker settings, tuned with TD3 (rlcourse.algos.td3): LunarLanderContinuous's,
+# evaluated every 20k steps on 10 episodes (a walker's episode is up to 1,600 steps long, 2,000
+# on the hardcore course); each walker's budget is added where it is used.
+WALKER_SETTINGS: dict = {"learning_starts": 10_000, "gamma": 0.98, "buffer_size": 200_000,
+                         "actor_hidden_sizes": [256, 256], "critic_hidden_sizes": [256, 256],
+                         "eval_interval": 20_000, "eval_episodes": 10, "stop_return": 300.0}
+
 # Tuned defaults per environment (see the command in each shipped run's config.json).
 DEFAULTS: dict[str, dict] = {
     # [64, 64] networks: RL Zoo's [400, 300] cost 4x the time per update here and scored the
@@ -170,14 +177,24 @@ DEFAULTS: dict[str, dict] = {
     "Pendulum-v1": {"total_steps": 20_000, "learning_starts": 1_000, "buffer_size": 200_000,
                     "actor_hidden_sizes": [64, 64], "critic_hidden_sizes": [64, 64],
                     "eval_interval": 2_000, "eval_episodes": 10},
-    # TD3's LunarLanderContinuous settings (RL Zoo's, with [256, 256] networks). Seed 0
-    # (notebooks/agents/ddpg-LunarLanderContinuous-v3) scores 126.36 +- 158.03 over 100 test
-    # episodes: its greedy evaluations swing between -145 and 162 to the end (lesson 07).
+    # TD3's LunarLanderContinuous settings (RL Zoo's, with [256, 256] networks) with the actor's
+    # step 10x smaller than the critic's, as in Lillicrap et al. (1e-4 and 1e-3). Seed 0
+    # (notebooks/agents/ddpg-LunarLanderContinuous-v3) scores 160.15 +- 143.08 over 100 test
+    # episodes; with TD3's equal steps it scored 126.36, its greedy evaluations swinging
+    # between -145 and 162 to the end (lesson 07).
     "LunarLanderContinuous-v3": {"total_steps": 300_000, "learning_starts": 10_000,
+                                 "actor_learning_rate": 1e-4,
                                  "gamma": 0.98, "buffer_size": 200_000,
                                  "actor_hidden_sizes": [256, 256],
                                  "critic_hidden_sizes": [256, 256], "eval_interval": 10_000,
                                  "eval_episodes": 20, "stop_return": 250.0},
+    # TD3's walker settings (WALKER_SETTINGS, which rlcourse.algos.td3 uses) without its three
+    # fixes, so that the two algorithms differ in nothing else; budgets that Ctrl-C ends
+    # (lesson 07, section 7). notebooks/agents/ddpg-BipedalWalker-v3 (seed 0) was stopped at
+    # 140,411 steps (2,041 s) and kept the actor of step 120k: -82.03 over 100 test episodes.
+    # The hardcore settings are untried with DDPG.
+    "BipedalWalker-v3": {**WALKER_SETTINGS, "total_steps": 500_000},
+    "BipedalWalkerHardcore-v3": {**WALKER_SETTINGS, "total_steps": 1_000_000},
 }
 
 

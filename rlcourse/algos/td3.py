@@ -48,14 +48,18 @@ DEFAULTS: dict[str, dict] = {
                                  "critic_hidden_sizes": [256, 256], "eval_interval": 10_000,
                                  "eval_episodes": 20, "stop_return": 250.0},
     # The LunarLanderContinuous settings again, for 500k steps instead of RL Zoo's 1M: with
-    # [256, 256] networks an update takes about 8 ms on one core, so 1M would not fit in 2 hours.
+    # [256, 256] networks an update takes 7 to 13 ms on one core (benchmarks/ddpg_speed.py, two
+    # machines), so 1M would not fit in 2 hours.
     # notebooks/agents/td3-BipedalWalker-v3 (seed 0) was stopped by Ctrl-C at 261,499 steps
     # (4,475 s on a shared machine) and kept the actor of step 220k: 273.46 over 100 test
     # episodes. Nothing here depends on total_steps, so --total-steps 260000 trains it again.
-    "BipedalWalker-v3": {"total_steps": 500_000, "learning_starts": 10_000,
-                         "gamma": 0.98, "buffer_size": 200_000,
-                         "actor_hidden_sizes": [256, 256], "critic_hidden_sizes": [256, 256],
-                         "eval_interval": 20_000, "eval_episodes": 10, "stop_return": 300.0},
+    "BipedalWalker-v3": {**ddpg.WALKER_SETTINGS, "total_steps": 500_000},
+    # The BipedalWalker settings on the hardcore course (stumps, pits and stairs; 2,000 steps
+    # before the time limit truncates). A budget of 1M steps is more than 2 hours here: the
+    # evaluations keep the best actor when Ctrl-C stops the run. notebooks/agents/
+    # td3-BipedalWalkerHardcore-v3 (seed 0) was stopped at 388,059 steps (6,466 s) and kept the
+    # actor of step 320k, which stands rather than walks: -13.00 over 100 test episodes.
+    "BipedalWalkerHardcore-v3": {**ddpg.WALKER_SETTINGS, "total_steps": 1_000_000},
 }
 
 
