@@ -35,8 +35,11 @@ $(STAMP): pyproject.toml
 course: setup
 	$(BIN)/jupyter lab notebooks/ $$([ "$$(id -u)" = 0 ] && echo --allow-root)
 
+# One pytest worker per core; --dist loadfile keeps each file on one worker, so that a
+# notebook's cells run in order in one kernel.
 test: setup
-	RLCOURSE_QUICK=1 MPLBACKEND=Agg $(BIN)/python -m pytest --nbval-lax -q --durations=25
+	RLCOURSE_QUICK=1 MPLBACKEND=Agg $(BIN)/python -m pytest --nbval-lax -q --durations=25 \
+		-n auto --dist loadfile
 
 # Re-execute the lecture notebooks in full mode (outputs are committed).
 notebooks: setup
