@@ -2,11 +2,13 @@
 server and learns CartPole; the run directory is the same as with processes."""
 
 import json
+import os
 
 import pytest
 
 from rlcourse.algos import a3c
 from rlcourse.algos.a3c import DEFAULTS, A3CConfig
+from rlcourse.algos.a3c_ray import init_ray
 from rlcourse.cli import main
 from rlcourse.evaluation import evaluate
 
@@ -15,9 +17,18 @@ ray = pytest.importorskip("ray", reason="the distributed extra: pip install -e '
 
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    init_ray(num_cpus=2)
     yield
     ray.shutdown()
+
+
+def test_local_workers_run_at_the_callers_priority(local_ray):
+    # Ray nices its workers by 15 unless told otherwise; on a busy machine they would starve.
+    @ray.remote
+    def niceness():
+        return os.nice(0)
+
+    assert ray.get(niceness.remote()) == os.nice(0)
 
 
 @pytest.mark.learning

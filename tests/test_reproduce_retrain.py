@@ -6,6 +6,7 @@ import shlex
 
 import pytest
 
+from rlcourse.algos.a3c_ray import init_ray
 from rlcourse.cli import main
 from rlcourse.reproduce import comparison, racetrack
 from rlcourse.reproduce.retrain import RetrainError, plan, retrain, with_out
@@ -99,7 +100,7 @@ def test_a_failed_retrain_keeps_the_shipped_agent_and_exits_non_zero(tmp_path, m
 def local_ray():
     ray = pytest.importorskip("ray", reason="the distributed extra: pip install -e "
                                             "'.[distributed]'")
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    init_ray(num_cpus=1)
     yield ray
     ray.shutdown()
 

@@ -19,6 +19,7 @@ Install with ``pip install -e ".[distributed]"``.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from typing import Any
@@ -50,6 +51,21 @@ def _require_ray() -> Any:
         raise ImportError("--backend ray needs Ray: pip install -e \".[distributed]\" (or pip "
                           "install ray)") from None
     return ray
+
+
+def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
+    """``ray.init``: join the cluster at ``address``, or start a local instance.
+
+    A local instance runs its workers at the priority of the process that started it: Ray
+    nices them by 15, which on a busy laptop starves them (importing torch in a worker took
+    143 s instead of 8 s on this course's 2-core machine while two trainings ran). On a
+    cluster, the cluster's own setting stands.
+    """
+    ray = _require_ray()
+    if not address:
+        os.environ.setdefault("RAY_worker_niceness", "0")
+    ray.init(address=address or None, num_cpus=None if address else num_cpus,
+             include_dashboard=False, log_to_driver=False)
 
 
 class ParameterServer:
@@ -173,9 +189,7 @@ def train_on_ray(config: A3CConfig, spec: ActorCriticSpec, observation_space: An
     ray = _require_ray()
     started_here = not ray.is_initialized()
     if started_here:
-        ray.init(address=config.address or None,
-                 num_cpus=None if config.address else config.worker_count,
-                 include_dashboard=False, log_to_driver=False)
+        init_ray(config.address, config.worker_count)
     server_class = ray.remote(num_cpus=0)(ParameterServer)
     worker_class = ray.remote(num_cpus=1)(RayWorker)
     server = server_class.remote(spec.to_dict(), config, optimizer_fn)

@@ -238,10 +238,12 @@ def _run_ray(jobs: list[Retrain], bar: Any,
         import ray
     except ModuleNotFoundError:
         raise RetrainError("--backend ray needs Ray: pip install -e '.[distributed]'") from None
+    from rlcourse.algos.a3c_ray import init_ray
+
     started_here = not ray.is_initialized()
     if started_here:
         try:
-            ray.init(address=address or None, include_dashboard=False, log_to_driver=False)
+            init_ray(address)
         except (ConnectionError, RuntimeError, ValueError) as error:
             raise RetrainError(f"cannot start or join Ray (address {address or 'local'}): "
                                f"{error}") from None
