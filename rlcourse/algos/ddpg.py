@@ -178,16 +178,18 @@ DEFAULTS: dict[str, dict] = {
                     "actor_hidden_sizes": [64, 64], "critic_hidden_sizes": [64, 64],
                     "eval_interval": 2_000, "eval_episodes": 10},
     # TD3's LunarLanderContinuous settings (RL Zoo's, with [256, 256] networks) with the actor's
-    # step 10x smaller than the critic's, as in Lillicrap et al. (1e-4 and 1e-3). Seed 0
-    # (notebooks/agents/ddpg-LunarLanderContinuous-v3) scores 160.15 +- 143.08 over 100 test
-    # episodes; with TD3's equal steps it scored 126.36, its greedy evaluations swinging
-    # between -145 and 162 to the end (lesson 07).
+    # step 10x smaller than the critic's, as in Lillicrap et al. (1e-4 and 1e-3), and the actor
+    # kept by 100 evaluation episodes every 5k steps: DDPG's greedy score swings by 100 and more
+    # between evaluations, and 20 episodes picked an actor that scored 160.15 +- 143.08 over 100
+    # test episodes, from the very same run. Seed 0
+    # (notebooks/agents/ddpg-LunarLanderContinuous-v3): 230.97 +- 90.71; seed 1: 195.33. With
+    # TD3's equal steps seed 0 scored 126.36 (lesson 07).
     "LunarLanderContinuous-v3": {"total_steps": 300_000, "learning_starts": 10_000,
                                  "actor_learning_rate": 1e-4,
                                  "gamma": 0.98, "buffer_size": 200_000,
                                  "actor_hidden_sizes": [256, 256],
-                                 "critic_hidden_sizes": [256, 256], "eval_interval": 10_000,
-                                 "eval_episodes": 20, "stop_return": 250.0},
+                                 "critic_hidden_sizes": [256, 256], "eval_interval": 5_000,
+                                 "eval_episodes": 100, "stop_return": 250.0},
     # TD3's walker settings (WALKER_SETTINGS, which rlcourse.algos.td3 uses) without its three
     # fixes, so that the two algorithms differ in nothing else; budgets that Ctrl-C ends
     # (lesson 07, section 7). notebooks/agents/ddpg-BipedalWalker-v3 (seed 0) was stopped at
