@@ -31,6 +31,7 @@ from rlcourse.pixels import (
     make_flappy_bird_pixels,
     preprocess_frame,
 )
+from rlcourse.reproduce import agent_dir
 from rlcourse.training import linear_schedule, soft_update
 
 AGENTS = Path(__file__).resolve().parents[1] / "notebooks" / "agents"
@@ -336,6 +337,26 @@ def test_shipped_flappy_bird_agents_pass_pipes(name, episodes, least_mean_pipes,
                  "--info", "score", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["score"]["mean"] >= least_mean_pipes, summary
+
+
+@pytest.mark.parametrize(("env_id", "at_least"), [
+    # 100 episodes: 277.65 (the comparison report's DQN: 184.08); these 10: 265.76, one of
+    # them a fall. A policy that falls scores about -100 to -130.
+    ("rlcourse/BipedalWalkerDiscrete-v0", 150),
+    # 100 episodes: -5.99 (the report's DQN: 72.13); these 10: -42.12. The run's first greedy
+    # policy, which falls, scored -128.6.
+    ("rlcourse/BipedalWalkerHardcoreDiscrete-v0", -80),
+])
+def test_shipped_walker_is_the_defaults_run_and_scores(capsys, env_id, at_least):
+    run_dir = agent_dir("dqn", env_id)
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["algo"] == "dqn" and config["config"]["env_id"] == env_id
+    assert config["config"] == {**config["config"], **DEFAULTS[env_id]}
+    assert config["selected_step"] in [e["steps"] for e in config["evaluations"]]
+    capsys.readouterr()
+    assert main(["evaluate", str(run_dir), "--episodes", "10", "--seed", "10000", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["mean"] >= at_least, summary
 
 
 # Every run directory (the sweeps and tables of lesson 09 are folders of another kind).

@@ -187,6 +187,21 @@ ACTION_SPACES = ("discrete",)
 
 # Tuned defaults per environment (measured on a 2-core CPU; see benchmarks/dqn_vs_sb3.py and
 # the commands that made notebooks/agents/); anything not listed keeps the dataclass default.
+_LUNAR_LANDER_SETTINGS: dict = {"total_steps": 500_000, "num_envs": 4, "learning_rate": 5e-4,
+                                "batch_size": 128, "buffer_size": 200_000,
+                                "learning_starts": 10_000, "train_freq": 4, "gradient_steps": 1,
+                                "target_update_interval": 1_000, "exploration_fraction": 0.1,
+                                "exploration_final_eps": 0.02, "hidden_sizes": [256, 256],
+                                "double": True, "n_step": 3, "anneal_lr": True}
+# The DQN/A3C/DDPG comparison report's discrete walker (81 actions, 4 stacked observations):
+# LunarLander's settings with a larger memory over 1.5M steps, the greedy policy kept from 15
+# evaluations of 30 episodes. Seed 0 (notebooks/agents/dqn-BipedalWalkerDiscrete-v0): 277.65
+# over 100 greedy test episodes (the report's DQN: 184.08), 3,325 s on one core; the network
+# kept is step 200k's (279.2 in its evaluation), the later ones scored 7 to 242.
+_DISCRETE_WALKER_SETTINGS: dict = {**_LUNAR_LANDER_SETTINGS, "total_steps": 1_500_000,
+                                   "buffer_size": 500_000, "eval_interval": 100_000,
+                                   "eval_episodes": 30}
+
 DEFAULTS: dict[str, dict] = {
     # Greedy mean over 100 test episodes: 500 for each of seeds 0-4, keeping the best of the
     # evaluations every 5k steps (the last network of seed 3 scores 374); the hard target
@@ -198,12 +213,7 @@ DEFAULTS: dict[str, dict] = {
                     "hidden_sizes": [256, 256], "double": True, "n_step": 3,
                     "anneal_lr": True, "eval_interval": 5_000, "eval_episodes": 20,
                     "stop_return": 500.0},
-    "LunarLander-v3": {"total_steps": 500_000, "num_envs": 4, "learning_rate": 5e-4,
-                       "batch_size": 128, "buffer_size": 200_000, "learning_starts": 10_000,
-                       "train_freq": 4, "gradient_steps": 1, "target_update_interval": 1_000,
-                       "exploration_fraction": 0.1, "exploration_final_eps": 0.02,
-                       "hidden_sizes": [256, 256], "double": True, "n_step": 3,
-                       "anneal_lr": True},
+    "LunarLander-v3": _LUNAR_LANDER_SETTINGS,
     # Pipes passed on average over 100 greedy test episodes (evaluation seed 10000): seed 0
     # 131.62 (the shipped agent), seed 1 99.42, seed 2 153.78; the DQN/A3C/DDPG comparison
     # report: 109.54. The greedy policy peaks and falls again during training, so the best of
@@ -229,6 +239,13 @@ DEFAULTS: dict[str, dict] = {
                                      "exploration_final_eps": 0.0, "double": True,
                                      "anneal_lr": True, "eval_interval": 30_000,
                                      "eval_episodes": 5},
+    "rlcourse/BipedalWalkerDiscrete-v0": _DISCRETE_WALKER_SETTINGS,
+    # The same on the hardcore course, over 1M steps. Seed 0 (notebooks/agents/
+    # dqn-BipedalWalkerHardcoreDiscrete-v0): -5.99 over 100 greedy test episodes (the report's
+    # DQN: 72.13), 2,040 s on one core; the evaluations still rose at the end (best: 0.9 at
+    # 900k), so a longer run should do better.
+    "rlcourse/BipedalWalkerHardcoreDiscrete-v0": {**_DISCRETE_WALKER_SETTINGS,
+                                                  "total_steps": 1_000_000},
 }
 
 
