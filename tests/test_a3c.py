@@ -152,6 +152,28 @@ def test_one_worker_with_a_fixed_seed_is_reproducible_and_runs_a_students_update
     assert set(first.log.workers) == {0}
 
 
+@pytest.mark.parametrize("anneal_lr", [False, True])
+def test_anneal_lr_decays_the_step_size_along_the_shared_step_counter(anneal_lr):
+    context = mp.get_context("fork")  # shared arrays: the update runs in the forked worker
+    rates, transitions, calls = context.Array("d", 1_000), context.Array("i", 1_000), \
+        context.Value("i", 0)
+
+    def update(local_model, global_model, optimizer, rollout, config):
+        rates[calls.value] = optimizer.param_groups[0]["lr"]
+        transitions[calls.value] = int(rollout.valid.sum())
+        calls.value += 1
+        return a3c_update(local_model, global_model, optimizer, rollout, config)
+
+    config = A3CConfig(total_steps=1_000, workers=1, learning_rate=1e-3, anneal_lr=anneal_lr,
+                       **SMALL)
+    train(config, progress=False, update_fn=update)
+    n = calls.value
+    steps_before = np.cumsum([0, *transitions[:n - 1]])
+    expected = 1e-3 * (1 - steps_before / 1_000) if anneal_lr else np.full(n, 1e-3)
+    assert n > 100 and np.allclose(rates[:n], expected, rtol=1e-12, atol=0)
+    assert (rates[n - 1] < 2e-5) == anneal_lr
+
+
 def test_a_worker_that_raises_stops_the_run_with_its_error():
     config = A3CConfig(env_id="tests/FailingCartPole-v0", total_steps=100_000, workers=2,
                        **SMALL)

@@ -31,6 +31,26 @@ def test_local_workers_run_at_the_callers_priority(local_ray):
     assert ray.get(niceness.remote()) == os.nice(0)
 
 
+def test_the_parameter_server_anneals_its_step_size_along_the_pushed_steps():
+    import gymnasium as gym
+    import numpy as np
+
+    from rlcourse.algos.a2c import actor_critic_spec
+    from rlcourse.algos.a3c_ray import ParameterServer
+
+    config = A3CConfig(total_steps=100, learning_rate=1e-3, anneal_lr=True,
+                       hidden_sizes=[4], value_hidden_sizes=[4])
+    env = gym.make("CartPole-v1")
+    spec = actor_critic_spec(env.observation_space, env.action_space, config)
+    server = ParameterServer(spec.to_dict(), config)
+    gradients = [np.zeros(p.shape, np.float32) for p in server.model.parameters()]
+    rates = []
+    for _ in range(3):
+        server.push(0, gradients, 40, [], {})
+        rates.append(server.optimizer.param_groups[0]["lr"])
+    assert rates == pytest.approx([1e-3, 6e-4, 2e-4])
+
+
 @pytest.mark.learning
 def test_a3c_on_ray_learns_cartpole(local_ray):
     config = A3CConfig(**{**DEFAULTS["CartPole-v1"], "seed": 0, "workers": 2,

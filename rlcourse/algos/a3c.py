@@ -15,7 +15,9 @@ Each worker repeats, without any lock (Hogwild, Recht et al. 2011):
      the forward view of the n-step return (``gae_lambda = 1``; below 1, GAE(lambda));
   4. backpropagate lesson 05's loss ``-log pi(a_t|s_t) A_t + c_v (V(s_t) - R_t)^2 - c_H H`` in
      the local network, and apply the local gradients to the shared parameters with the shared
-     optimiser (RMSProp with shared statistics, as in the paper, or a shared Adam).
+     optimiser (RMSProp with shared statistics, as in the paper, or a shared Adam), with a
+     step size that can decay linearly to 0 along the shared step counter (``anneal_lr``, the
+     paper's schedule).
 
 A shared counter of environment steps stops every worker at ``total_steps``. The main process
 reads the workers' episodes and update metrics from a queue, shows one progress bar, evaluates
@@ -68,8 +70,10 @@ from rlcourse.training import (
     KeepBest,
     UpdateLog,
     VectorStepper,
+    annealed,
     check_settings,
     explained_variance,
+    set_learning_rate,
 )
 
 START_METHOD = "fork"
@@ -93,6 +97,9 @@ class A3CConfig:
     gae_lambda: float = 1.0
     """1: the paper's n-step returns; below 1, GAE(lambda)."""
     learning_rate: float = 7e-4
+    anneal_lr: bool = False
+    """Decay the step size linearly to 0 over ``total_steps`` (the paper's schedule): before
+    each update a worker sets ``lr (1 - T / T_max)`` from the shared step counter ``T``."""
     optimizer: str = "rmsprop"
     """``rmsprop`` (shared statistics, the paper's) or ``adam`` (shared moments)."""
     rmsprop_alpha: float = 0.99
@@ -332,6 +339,9 @@ def run_worker(rank: int, config: A3CConfig, spec: ActorCriticSpec, global_model
             before = stepper.steps
             rollout = collect_worker_rollout(stepper, local_model, config.t_max,
                                              envs.single_action_space)
+            if config.anneal_lr:  # each process holds its own param_groups: set it here
+                set_learning_rate(optimizer, annealed(config.learning_rate, counter.value,
+                                                      config.total_steps))
             metrics = update(local_model, global_model, optimizer, rollout, config)
             with counter.get_lock():
                 counter.value += stepper.steps - before

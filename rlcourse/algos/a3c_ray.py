@@ -41,7 +41,7 @@ from rlcourse.algos.a3c import (
 from rlcourse.networks import ActorCritic, ActorCriticSpec
 from rlcourse.progress import progress_bar
 from rlcourse.runs import EpisodeLog
-from rlcourse.training import KeepBest, UpdateLog
+from rlcourse.training import KeepBest, UpdateLog, annealed, set_learning_rate
 
 
 def _require_ray() -> Any:
@@ -94,6 +94,9 @@ class ParameterServer:
         """Apply one worker's gradients; return the new parameters and whether to stop."""
         for parameter, gradient in zip(self.model.parameters(), gradients, strict=True):
             parameter.grad = None if gradient is None else torch.from_numpy(gradient)
+        if self.config.anneal_lr:
+            set_learning_rate(self.optimizer, annealed(self.config.learning_rate, self.steps,
+                                                       self.config.total_steps))
         self.optimizer.step()
         self.steps += steps
         self.episodes.extend((rank, self.steps, ret, length) for ret, length in episodes)
