@@ -1,10 +1,19 @@
 """`rlcourse reproduce racetrack-table-iv`: the shipped racetrack agents tested with 0, 3 and 8
 other vehicles, beside the paper's Table IV."""
 
+import importlib
 import json
 
+import pytest
+
 from rlcourse.cli import main
-from rlcourse.reproduce.racetrack import PAPER_TABLE_IV, format_table, shipped_run, table_iv
+from rlcourse.reproduce.racetrack import (
+    ENV_ID,
+    PAPER_TABLE_IV,
+    format_table,
+    shipped_run,
+    table_iv,
+)
 
 
 def test_table_iv_holds_the_papers_rows():
@@ -21,7 +30,12 @@ def test_json_maps_each_algorithm_to_its_three_columns(capsys):
     for cell in table["ppo"].values():
         assert set(cell) == {"mean", "std", "episodes"} and cell["episodes"] == 10
     text = format_table(table)
-    assert "| PPO |" in text and "(paper 152)" in text and "| DDPG | - (paper 142)" in text
+    for algo, paper in PAPER_TABLE_IV.items():  # a row of numbers for every shipped agent
+        shipped = (shipped_run(algo) / "model.pt").exists()
+        assert (algo in table) == shipped
+        empty_row = f"| {algo.upper()} | - (paper {paper['0']:.0f})"
+        assert (empty_row in text) != shipped and f"(paper {paper['8']:.0f})" in text
+    assert "ppo" in table and "ddpg" in table
 
 
 def test_table_iv_tests_every_shipped_agent_on_the_three_traffic_settings(monkeypatch):
@@ -40,17 +54,19 @@ def test_table_iv_tests_every_shipped_agent_on_the_three_traffic_settings(monkey
     assert table["ppo"]["8"] == {"mean": 1.0, "std": 0.0, "episodes": 100}
 
 
-def test_shipped_racetrack_agent_drives_the_empty_track_better_than_the_paper():
-    from rlcourse.algos.ppo import DEFAULTS
+@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
+def test_shipped_racetrack_agents_drive_the_empty_track_better_than_the_paper(algo):
     from rlcourse.algos.registry import act_fn_from_checkpoint
     from rlcourse.checkpoints import load_checkpoint
     from rlcourse.evaluation import evaluate
 
-    run_dir = shipped_run("ppo")
+    defaults = importlib.import_module(f"rlcourse.algos.{algo}").DEFAULTS[ENV_ID]
+    run_dir = shipped_run(algo)
     config = json.loads((run_dir / "config.json").read_text())
-    assert config["config"] == {**config["config"], **DEFAULTS["rlcourse/LapRacetrack-v0"]}
-    assert config["config"]["env_id"] == "rlcourse/LapRacetrack-v0"
-    act = act_fn_from_checkpoint(load_checkpoint(run_dir / "model.pt"), "rlcourse/LapRacetrack-v0")
-    # With no other vehicles the episode is the same for every seed (100 episodes: 157.8).
-    score = evaluate(act, "rlcourse/LapRacetrack-v0", 2, 10_000, env_kwargs={"other_vehicles": 0})
-    assert score.mean > PAPER_TABLE_IV["ppo"]["0"], score
+    assert config["algo"] == algo and config["config"] == {**config["config"], **defaults}
+    assert config["config"]["env_id"] == ENV_ID
+    act = act_fn_from_checkpoint(load_checkpoint(run_dir / "model.pt"), ENV_ID)
+    # With no other vehicles the episode is the same for every seed (100 episodes: PPO 157.8,
+    # DDPG 156.6; the paper's 152 and 142).
+    score = evaluate(act, ENV_ID, 2, 10_000, env_kwargs={"other_vehicles": 0})
+    assert score.mean > PAPER_TABLE_IV[algo]["0"], score

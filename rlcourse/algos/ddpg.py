@@ -198,6 +198,17 @@ DEFAULTS: dict[str, dict] = {
     # hardcore settings are untried with DDPG.
     "BipedalWalker-v3": {**WALKER_SETTINGS, "total_steps": 300_000},
     "BipedalWalkerHardcore-v3": {**WALKER_SETTINGS, "total_steps": 1_000_000},
+    # The racetrack paper's environment, trained with 3 other vehicles as the paper did: its
+    # DDPG's two layers of 256 and minibatches of 64, with the discount its PPO used (0.9;
+    # lesson 08's PPO plateaued lower with 0.99) and Lillicrap et al.'s steps (1e-4 actor,
+    # 1e-3 critic). notebooks/agents/ddpg-LapRacetrack-v0 (seed 0, 100k steps, 2,126 s; the
+    # last evaluation, 151.7, was the best): 156.6 / 141.9 / 105.0 with 0 / 3 / 8 other
+    # vehicles over 100 test episodes each (the paper's DDPG: 142 / 38 / 38).
+    "rlcourse/LapRacetrack-v0": {"total_steps": 100_000, "learning_starts": 2_000,
+                                 "gamma": 0.9, "actor_learning_rate": 1e-4, "batch_size": 64,
+                                 "buffer_size": 100_000, "actor_hidden_sizes": [256, 256],
+                                 "critic_hidden_sizes": [256, 256], "eval_interval": 5_000,
+                                 "eval_episodes": 10},
 }
 
 
