@@ -35,7 +35,7 @@ def test_json_maps_each_algorithm_to_its_three_columns(capsys):
         assert (algo in table) == shipped
         empty_row = f"| {algo.upper()} | - (paper {paper['0']:.0f})"
         assert (empty_row in text) != shipped and f"(paper {paper['8']:.0f})" in text
-    assert "ppo" in table and "ddpg" in table
+    assert {"ppo", "ddpg", "a3c"} <= set(table)
 
 
 def test_table_iv_tests_every_shipped_agent_on_the_three_traffic_settings(monkeypatch):
@@ -54,7 +54,7 @@ def test_table_iv_tests_every_shipped_agent_on_the_three_traffic_settings(monkey
     assert table["ppo"]["8"] == {"mean": 1.0, "std": 0.0, "episodes": 100}
 
 
-@pytest.mark.parametrize("algo", ["ppo", "ddpg"])
+@pytest.mark.parametrize("algo", ["ppo", "ddpg", "a3c"])
 def test_shipped_racetrack_agents_drive_the_empty_track_better_than_the_paper(algo):
     from rlcourse.algos.registry import act_fn_from_checkpoint
     from rlcourse.checkpoints import load_checkpoint
@@ -67,6 +67,6 @@ def test_shipped_racetrack_agents_drive_the_empty_track_better_than_the_paper(al
     assert config["config"]["env_id"] == ENV_ID
     act = act_fn_from_checkpoint(load_checkpoint(run_dir / "model.pt"), ENV_ID)
     # With no other vehicles the episode is the same for every seed (100 episodes: PPO 157.8,
-    # DDPG 156.6; the paper's 152 and 142).
+    # DDPG 156.6, A3C 159.6; the paper's 152, 142 and 92).
     score = evaluate(act, ENV_ID, 2, 10_000, env_kwargs={"other_vehicles": 0})
     assert score.mean > PAPER_TABLE_IV[algo]["0"], score

@@ -190,6 +190,18 @@ DEFAULTS: dict[str, dict] = {
     # better.
     "BipedalWalker-v3": {**_DISCRETE_WALKER_SETTINGS, "total_steps": 2_500_000,
                          "ent_coef": 0.0, "init_log_std": -0.5},
+    # The racetrack paper's environment, trained with 3 other vehicles as the paper did, with
+    # lesson 08's PPO settings where A3C has them (gamma 0.9, lambda 0.95, a step of 5e-4
+    # annealed to 0 as in Mnih et al., two layers of 256, log-std -0.5, no entropy bonus).
+    # notebooks/agents/a3c-LapRacetrack-v0 (seed 0, one worker, 400k steps, 2,501 s):
+    # 159.6 / 125.7 / 69.4 with 0 / 3 / 8 other vehicles over 100 test episodes each (the
+    # paper's A3C, 8 and 16 workers: 92 / 92 / 29).
+    "rlcourse/LapRacetrack-v0": {"total_steps": 400_000, "t_max": 32, "gamma": 0.9,
+                                 "gae_lambda": 0.95, "learning_rate": 5e-4, "anneal_lr": True,
+                                 "optimizer": "adam", "ent_coef": 0.0, "max_grad_norm": 0.5,
+                                 "hidden_sizes": [256, 256], "value_hidden_sizes": [256, 256],
+                                 "init_log_std": -0.5, "eval_interval": 20_000,
+                                 "eval_episodes": 10},
 }
 
 
