@@ -218,13 +218,13 @@ def test_cli_trains_evaluates_and_records_td3(tmp_path, capsys):
 # TD3 252.01 and DDPG 230.97 (goal 200 for both; DDPG's first 20 episodes average 235.67, and
 # about two more crashes among them would take it under 200); BipedalWalker TD3 273.46
 # (goal 250; its first 20 episodes average 265.53, and one more fall among them would cost
-# about 16, so 20 episodes are asked for 200: it walks) and DDPG -82.03 after 300k steps (20
-# episodes: -85.45; asked for -100, what an actor that falls at once scores); the hardcore
+# about 16, so 20 episodes are asked for 200: it walks) and DDPG 74.97 (20 episodes: 114.22,
+# about five standard errors above the comparison report's DDPG, -19.34, asked for); the hardcore
 # course TD3 -13.00 (20 episodes: -11.43; asked for the report's DDPG, -25.61).
 @pytest.mark.parametrize(("algo", "env_id", "threshold"), [
     ("ddpg", "Pendulum-v1", -200.0), ("td3", "Pendulum-v1", -200.0),
     ("td3", "LunarLanderContinuous-v3", 200.0), ("ddpg", "LunarLanderContinuous-v3", 200.0),
-    ("td3", "BipedalWalker-v3", 200.0), ("ddpg", "BipedalWalker-v3", -100.0),
+    ("td3", "BipedalWalker-v3", 200.0), ("ddpg", "BipedalWalker-v3", -19.34),
     ("td3", "BipedalWalkerHardcore-v3", -25.61)])
 def test_shipped_agents_score_with_the_defaults_they_record(algo, env_id, threshold, capsys):
     from pathlib import Path

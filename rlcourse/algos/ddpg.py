@@ -191,12 +191,13 @@ DEFAULTS: dict[str, dict] = {
                                  "critic_hidden_sizes": [256, 256], "eval_interval": 5_000,
                                  "eval_episodes": 100, "stop_return": 250.0},
     # TD3's walker settings (WALKER_SETTINGS, which rlcourse.algos.td3 uses) without its three
-    # fixes, so that the two algorithms differ in nothing else (lesson 07, section 7).
-    # notebooks/agents/ddpg-BipedalWalker-v3 (seed 0, 300k steps, 4,456 s) kept the actor of
-    # step 120k: -82.03 over 100 test episodes; its evaluations never rose above its -49 and
-    # scored -168 to -90 after it, where TD3 with the same settings walked by 160k. The
-    # hardcore settings are untried with DDPG.
-    "BipedalWalker-v3": {**WALKER_SETTINGS, "total_steps": 300_000},
+    # fixes, and with the actor's step ten times smaller than the critic's (Lillicrap et al.'s
+    # 1e-4 and 1e-3, as on LunarLanderContinuous). notebooks/agents/ddpg-BipedalWalker-v3 (seed
+    # 1, 300k steps, 4,955 s) kept the actor of step 260k (evaluation 122.9): 74.97 over 100
+    # test episodes. Its evaluations swung between -164 and 123 to the end, and seed 0 with the
+    # same settings had not learnt by 129k steps (-100 to -145). With TD3's equal steps (1e-3),
+    # seed 0 kept an actor of step 120k that scored -82.03; TD3 walked by 160k.
+    "BipedalWalker-v3": {**WALKER_SETTINGS, "total_steps": 300_000, "actor_learning_rate": 1e-4},
     "BipedalWalkerHardcore-v3": {**WALKER_SETTINGS, "total_steps": 1_000_000},
     # The racetrack paper's environment, trained with 3 other vehicles as the paper did: its
     # DDPG's two layers of 256 and minibatches of 64, with the discount its PPO used (0.9;

@@ -4,7 +4,7 @@ trained with 3.
 
 Our rows come from the shipped run directories (``notebooks/agents/ALGO-LapRacetrack-v0``),
 each tested greedily on ``rlcourse/LapRacetrack-v0`` with ``other_vehicles`` set to 0, 3 and
-8: 100 episodes per column, seeded ``TEST_SEED + i`` (10 in quick mode). An algorithm whose run
+8: 100 episodes per column, seeded ``TEST_SEED + i`` (4 in quick mode). An algorithm whose run
 directory is not shipped yet has no row.
 """
 
@@ -49,7 +49,7 @@ def table_iv(quick: bool = False, out_dir: Path | None = None,
     from rlcourse.checkpoints import load_checkpoint
     from rlcourse.evaluation import evaluate
 
-    episodes = episodes or (10 if quick else 100)
+    episodes = episodes or (4 if quick else 100)
     table: dict[str, Any] = {}
     for algo in PAPER_TABLE_IV:
         run_dir = shipped_run(algo)
