@@ -40,15 +40,19 @@ def test_with_out_replaces_every_out_and_keeps_its_place():
 def test_dry_run_prints_the_recorded_commands_with_out_rewritten(capsys):
     assert main(["reproduce", "racetrack-table-iv", "--train", "--dry-run"]) == 0
     out = capsys.readouterr().out
-    run_dir = racetrack.shipped_run("ppo")
-    recorded = json.loads((run_dir / "config.json").read_text())["command"]
-    assert shlex.join(with_out(shlex.split(recorded), run_dir)) in out.splitlines()
-    assert "/tmp/runs/" not in out
-    assert f"--out {run_dir} " in out
-    assert "# skipping ddpg-LapRacetrack-v0: not shipped" in out
+    for algo in ("ppo", "ddpg", "a3c"):  # every row of Table IV is shipped
+        run_dir = racetrack.shipped_run(algo)
+        recorded = json.loads((run_dir / "config.json").read_text())["command"]
+        assert shlex.join(with_out(shlex.split(recorded), run_dir)) in out.splitlines()
+        assert f"--out {run_dir} " in out
+    assert "/tmp/runs/" not in out and "skipping" not in out
 
     assert main(["reproduce", "comparison-table-1", "--dry-run"]) == 0
     lines = capsys.readouterr().out.splitlines()
+    for run_dir in comparison.agent_dirs():  # Table 1's agents not trained yet say so
+        if not (run_dir / "model.pt").exists():
+            assert any(line.startswith(f"# skipping {run_dir.name}: not shipped")
+                       for line in lines)
     a3c = next(line for line in lines if line.startswith("rlcourse train a3c"))
     assert f"--out {comparison.shipped_run('a3c', 'lunar-lander')} " in a3c
     dqn = next(line for line in lines if line.startswith("rlcourse train dqn --env LunarLander"))
