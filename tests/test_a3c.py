@@ -243,6 +243,21 @@ def test_cli_trains_with_workers_and_reports_a_failure(tmp_path, capsys):
     assert main(["train", "ppo", "--env", "CartPole-v1", "--workers", "2"]) == 2
 
 
+def test_the_racetrack_defaults_pin_the_shipped_runs_one_worker():
+    from rlcourse.algos.registry import build_config, get_algorithm
+
+    algorithm = get_algorithm("a3c")
+    shipped = json.loads((agent_dir("a3c", "rlcourse/LapRacetrack-v0") / "config.json")
+                         .read_text())["config"]
+    # `rlcourse train a3c --env rlcourse/LapRacetrack-v0` repeats the shipped run on any
+    # machine, however many cores it has; --workers still overrides it.
+    assert build_config(algorithm, "rlcourse/LapRacetrack-v0", {}).worker_count == 1
+    assert shipped["workers"] == 1
+    assert build_config(algorithm, "rlcourse/LapRacetrack-v0", {"workers": 3}).workers == 3
+    # Elsewhere the default stays one worker per core.
+    assert build_config(algorithm, "CartPole-v1", {}).workers == 0
+
+
 @pytest.mark.learning
 def test_a3c_solves_cartpole_with_two_workers():
     result = train(A3CConfig(**{**DEFAULTS["CartPole-v1"], "seed": 0, "workers": 2}),

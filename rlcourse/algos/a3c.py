@@ -195,8 +195,10 @@ DEFAULTS: dict[str, dict] = {
     # annealed to 0 as in Mnih et al., two layers of 256, log-std -0.5, no entropy bonus).
     # notebooks/agents/a3c-LapRacetrack-v0 (seed 0, one worker, 400k steps, 2,501 s):
     # 159.6 / 125.7 / 69.4 with 0 / 3 / 8 other vehicles over 100 test episodes each (the
-    # paper's A3C, 8 and 16 workers: 92 / 92 / 29).
-    "rlcourse/LapRacetrack-v0": {"total_steps": 400_000, "t_max": 32, "gamma": 0.9,
+    # paper's A3C, 8 and 16 workers: 92 / 92 / 29). One worker is pinned, so that the plain
+    # command repeats the shipped run on any machine (--workers still overrides it).
+    "rlcourse/LapRacetrack-v0": {"total_steps": 400_000, "workers": 1, "t_max": 32,
+                                 "gamma": 0.9,
                                  "gae_lambda": 0.95, "learning_rate": 5e-4, "anneal_lr": True,
                                  "optimizer": "adam", "ent_coef": 0.0, "max_grad_norm": 0.5,
                                  "hidden_sizes": [256, 256], "value_hidden_sizes": [256, 256],
