@@ -36,6 +36,11 @@ def test_json_maps_each_algorithm_to_its_three_columns(capsys):
         empty_row = f"| {algo.upper()} | - (paper {paper['0']:.0f})"
         assert (empty_row in text) != shipped and f"(paper {paper['8']:.0f})" in text
     assert {"ppo", "ddpg", "a3c"} <= set(table)
+    # With traffic, where an agent's lead over the paper is several standard errors of 4
+    # episodes, it stays ahead here too (seeds 10000-10003: DDPG 105.3 and 136.5 against 38,
+    # A3C 69.0 against 29; over 100 episodes 141.9, 105.0 and 69.4).
+    for algo, vehicles in (("ddpg", "3"), ("ddpg", "8"), ("a3c", "8")):
+        assert table[algo][vehicles]["mean"] > PAPER_TABLE_IV[algo][vehicles], (algo, vehicles)
 
 
 def test_table_iv_tests_every_shipped_agent_on_the_three_traffic_settings(monkeypatch):
