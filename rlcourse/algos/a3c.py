@@ -172,7 +172,8 @@ _LUNAR_LANDER_SETTINGS: dict = {
 # entropy bonus, so that the 81-way softmax keeps trying actions through the first million
 # steps, in which every greedy policy falls or stands still. The network kept (step 3.4M,
 # 177.9 over 20 evaluation episodes) walks the whole course in about one test episode in five;
-# the evaluations after it scored between -56 and 147 (mostly 0-100).
+# the evaluations after it scored between -56 and 147 (mostly 0-100). One worker with the
+# step annealed to 0 over 4.5M steps (anneal_lr) did worse: its best evaluation was 109.8.
 _DISCRETE_WALKER_SETTINGS: dict = {**_LUNAR_LANDER_SETTINGS, "total_steps": 10_000_000,
                                    "ent_coef": 0.01, "eval_interval": 100_000}
 

@@ -243,7 +243,8 @@ DEFAULTS: dict[str, dict] = {
     # The same on the hardcore course, over 2M steps. Seed 0 (notebooks/agents/
     # dqn-BipedalWalkerHardcoreDiscrete-v0): 14.84 over 100 greedy test episodes (the report's
     # DQN: 72.13), 4,155 s on one core; its best evaluation came at 1.6M (44.0) and the last
-    # four scored 24 to 35. Over 1M steps the same settings scored -5.99.
+    # four scored 24 to 35. Over 1M steps the same settings scored -5.99; over 3M, -2.30
+    # (5,693 s; the network kept, from 2.7M steps, had the best evaluation, 45.7).
     "rlcourse/BipedalWalkerHardcoreDiscrete-v0": {**_DISCRETE_WALKER_SETTINGS,
                                                   "total_steps": 2_000_000},
 }
