@@ -10,7 +10,7 @@ import pytest
 
 from rlcourse.cli import main
 from rlcourse.codesize import code_lines, package_code_lines
-from rlcourse.reproduce import AGENTS_DIR, REPRODUCTIONS
+from rlcourse.reproduce import AGENTS_DIR, REPRODUCTIONS, stored_results
 from rlcourse.reproduce.learning_curves import (
     default_algos,
     evaluate_run,
@@ -211,8 +211,7 @@ def test_the_stored_table_1_is_current_for_dqn_on_lunarlander():
     from rlcourse.evaluation import evaluate
     from rlcourse.reproduce.comparison import TEST_SEED, load_agent
 
-    stored = json.loads((AGENTS_DIR / "comparison-tables" / "comparison-table-1.json")
-                        .read_text())
+    stored = stored_results("comparison-table-1")
     cell = stored["dqn"]["lunar-lander"]
     result = evaluate(load_agent("dqn", "lunar-lander"), "LunarLander-v3", cell["episodes"],
                       TEST_SEED)
@@ -223,8 +222,7 @@ def test_the_stored_table_1_is_current_for_dqn_on_lunarlander():
 
 
 def test_the_stored_table_iv_has_the_paper_s_columns():
-    stored = json.loads((AGENTS_DIR / "comparison-tables" / "racetrack-table-iv.json")
-                        .read_text())
+    stored = stored_results("racetrack-table-iv")
     assert set(stored["ppo"]) == {"0", "3", "8"}
     assert all(cell["episodes"] == 100 for cell in stored["ppo"].values())
     assert stored["paper"]["ppo"] == {"0": 152.0, "3": 126.0, "8": 72.0}

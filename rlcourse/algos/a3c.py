@@ -199,8 +199,8 @@ DEFAULTS: dict[str, dict] = {
     # paper's A3C, 8 and 16 workers: 92 / 92 / 29). One worker is pinned, so that the plain
     # command repeats the shipped run on any machine (--workers still overrides it).
     "rlcourse/LapRacetrack-v0": {"total_steps": 400_000, "workers": 1, "t_max": 32,
-                                 "gamma": 0.9,
-                                 "gae_lambda": 0.95, "learning_rate": 5e-4, "anneal_lr": True,
+                                 "gamma": 0.9, "gae_lambda": 0.95, "learning_rate": 5e-4,
+                                 "anneal_lr": True,
                                  "optimizer": "adam", "ent_coef": 0.0, "max_grad_norm": 0.5,
                                  "hidden_sizes": [256, 256], "value_hidden_sizes": [256, 256],
                                  "init_log_std": -0.5, "eval_interval": 20_000,

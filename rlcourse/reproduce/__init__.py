@@ -7,6 +7,7 @@ numbers beside the published ones) and, when ``out_dir`` is given, writing its f
 from __future__ import annotations
 
 import importlib
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -93,6 +94,22 @@ def get_reproduction(reproduction_id: str) -> Reproduction:
         raise KeyError(f"unknown reproduction {reproduction_id!r}; choose one of: "
                        f"{', '.join(REPRODUCTIONS)}")
     return REPRODUCTIONS[reproduction_id]
+
+
+STORED_RESULTS_DIR = AGENTS_DIR / "comparison-tables"
+"""Where the papers' tables are stored as ``rlcourse reproduce ID --json`` printed them, so
+that a lesson can show them without testing every agent again."""
+
+
+def stored_results(reproduction_id: str) -> dict[str, Any]:
+    """The results of ``reproduction_id`` stored in ``STORED_RESULTS_DIR / "ID.json"``; a
+    clear error where none are stored."""
+    path = STORED_RESULTS_DIR / f"{get_reproduction(reproduction_id).id}.json"
+    if not path.exists():
+        stored = sorted(p.stem for p in STORED_RESULTS_DIR.glob("*.json"))
+        raise FileNotFoundError(f"no stored results for {reproduction_id!r} ({path}); stored: "
+                                f"{', '.join(stored) or 'none'}")
+    return json.loads(path.read_text())
 
 
 def run_reproduction(reproduction_id: str, quick: bool = False,
