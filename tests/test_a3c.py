@@ -274,19 +274,25 @@ def test_a3c_solves_cartpole_with_two_workers():
     ("rlcourse/BipedalWalkerDiscrete-v0", 0),
     # The Gaussian policy on the continuous walker; 100 episodes: 190.18, these 10: 177.44.
     ("BipedalWalker-v3", 100),
+    # Pipes passed, not the return; 100 episodes: 27.22 (max 112), these 10: 26.2 (a random
+    # policy passes none). Its defaults pin the run's 4 workers.
+    ("rlcourse/FlappyBirdVector-v0", 10),
 ])
 def test_shipped_agent_is_the_defaults_run_and_scores(capsys, env_id, at_least):
     run_dir = agent_dir("a3c", env_id)
     config = json.loads((run_dir / "config.json").read_text())
-    assert config["algo"] == "a3c" and config["config"]["workers"] == 2
+    assert config["algo"] == "a3c"
+    assert config["config"]["workers"] == DEFAULTS[env_id].get("workers", 2)
     assert config["config"]["env_id"] == env_id
     assert config["config"] == {**config["config"], **DEFAULTS[env_id]}
     header = (run_dir / "metrics.csv").read_text().splitlines()[0]
     assert header.endswith(",worker")
     capsys.readouterr()
-    assert main(["evaluate", str(run_dir), "--episodes", "10", "--seed", "10000", "--json"]) == 0
+    flappy = "Flappy" in env_id
+    assert main(["evaluate", str(run_dir), "--episodes", "10", "--seed", "10000", "--json"]
+                + (["--info", "score"] if flappy else [])) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["mean"] >= at_least, summary
+    assert (summary["score"] if flappy else summary)["mean"] >= at_least, summary
 
 
 def test_a_students_shared_optimiser_drives_the_run():

@@ -176,6 +176,9 @@ _LUNAR_LANDER_SETTINGS: dict = {
 # step annealed to 0 over 4.5M steps (anneal_lr) did worse: its best evaluation was 109.8.
 _DISCRETE_WALKER_SETTINGS: dict = {**_LUNAR_LANDER_SETTINGS, "total_steps": 10_000_000,
                                    "ent_coef": 0.01, "eval_interval": 100_000}
+# On the hardcore course (rlcourse/BipedalWalkerHardcoreDiscrete-v0, not shipped yet) these
+# settings with one worker for 1.8M steps (1,767 s) never stopped falling: evaluations -90 to
+# -123, against the comparison report's A3C at 24.47.
 
 # Tuned defaults per environment, measured on a 2-core CPU; anything not listed keeps the default.
 DEFAULTS: dict[str, dict] = {
@@ -191,6 +194,18 @@ DEFAULTS: dict[str, dict] = {
     # better.
     "BipedalWalker-v3": {**_DISCRETE_WALKER_SETTINGS, "total_steps": 2_500_000,
                          "ent_coef": 0.0, "init_log_std": -0.5},
+    # Flappy Bird from the game's 12 features. notebooks/agents/a3c-FlappyBirdVector-v0 (seed 0,
+    # 4 workers on one core, 6M steps, 4,195 s): 27.22 pipes over 100 test episodes (max 112),
+    # short of the comparison report's 109.78. One worker (entropy 0.01) collapsed to never
+    # flapping, and two (entropy 0.03) to flapping half the time, both within 350k steps; 4
+    # workers with the step annealed to 0 kept learning, and the evaluations (10 episodes every
+    # 100k) still rose at the end: the network kept is step 5.7M's, so a longer run may do
+    # better.
+    "rlcourse/FlappyBirdVector-v0": {**_LUNAR_LANDER_SETTINGS, "total_steps": 6_000_000,
+                                     "workers": 4, "learning_rate": 3e-4, "anneal_lr": True,
+                                     "ent_coef": 0.01, "hidden_sizes": [128, 128],
+                                     "value_hidden_sizes": [128, 128],
+                                     "eval_interval": 100_000, "eval_episodes": 10},
     # The racetrack paper's environment, trained with 3 other vehicles as the paper did, with
     # lesson 08's PPO settings where A3C has them (gamma 0.9, lambda 0.95, a step of 5e-4
     # annealed to 0 as in Mnih et al., two layers of 256, log-std -0.5, no entropy bonus).

@@ -198,6 +198,9 @@ DEFAULTS: dict[str, dict] = {
     # same settings had not learnt by 129k steps (-100 to -145). With TD3's equal steps (1e-3),
     # seed 0 kept an actor of step 120k that scored -82.03; TD3 walked by 160k.
     "BipedalWalker-v3": {**WALKER_SETTINGS, "total_steps": 300_000, "actor_learning_rate": 1e-4},
+    # Not shipped yet. Seed 0 with these settings and 20 evaluation episodes, stopped at 464k
+    # steps (about 6,640 s on one core), kept the actor of step 200k, which falls: -94.13 over
+    # 100 test episodes, below the comparison report's -25.61.
     "BipedalWalkerHardcore-v3": {**WALKER_SETTINGS, "total_steps": 1_000_000},
     # The racetrack paper's environment, trained with 3 other vehicles as the paper did: its
     # DDPG's two layers of 256 and minibatches of 64, with the discount its PPO used (0.9;
