@@ -51,6 +51,26 @@ if "tests/FailingCartPole-v0" not in gym.registry:
     gym.register("tests/FailingCartPole-v0", entry_point=FailingCartPole)
 
 
+TEST_PROCESS = os.getpid()
+
+
+class SlowToEvaluateCartPole(gym.Wrapper):
+    """CartPole that is slow only in the test's own process (where evaluations play), so the
+    forked workers make many updates while an evaluation runs."""
+
+    def __init__(self):
+        super().__init__(gym.make("CartPole-v1"))
+
+    def step(self, action):
+        if os.getpid() == TEST_PROCESS:
+            time.sleep(0.001)
+        return self.env.step(action)
+
+
+if "tests/SlowToEvaluateCartPole-v0" not in gym.registry:
+    gym.register("tests/SlowToEvaluateCartPole-v0", entry_point=SlowToEvaluateCartPole)
+
+
 def spec():
     return ActorCriticSpec(policy_spec_for(gym.spaces.Box(-1, 1, (4,)), gym.spaces.Discrete(2),
                                            [16]), False, [16])
@@ -150,6 +170,23 @@ def test_one_worker_with_a_fixed_seed_is_reproducible_and_runs_a_students_update
     for a, b in zip(first.model.parameters(), second.model.parameters(), strict=True):
         assert torch.equal(a, b)
     assert set(first.log.workers) == {0}
+
+
+def test_the_kept_network_is_the_one_its_evaluation_played():
+    # Hogwild workers write into the shared network while an evaluation plays it; the score
+    # kept must belong to the weights kept, so a copy frozen first is played and kept.
+    kept = []
+    config = A3CConfig(env_id="tests/SlowToEvaluateCartPole-v0", total_steps=12_000,
+                       workers=2, learning_rate=3e-3, eval_interval=1_000, eval_episodes=3,
+                       **SMALL)
+    result = train(config, progress=False,
+                   on_best=lambda steps, checkpoint: kept.append((steps, checkpoint)))
+    scores = {e["steps"]: e["mean"] for e in result.evaluations}
+    assert len(kept) >= 3
+    for steps, checkpoint in kept:
+        act = a3c.act_fn_from_checkpoint(checkpoint, config.env_id)
+        replayed = evaluate(act, config.env_id, config.eval_episodes, config.eval_seed)
+        assert replayed.mean == scores[steps], f"the network kept at step {steps}"
 
 
 @pytest.mark.parametrize("anneal_lr", [False, True])

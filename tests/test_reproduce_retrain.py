@@ -53,7 +53,7 @@ def test_dry_run_prints_the_recorded_commands_with_out_rewritten(capsys):
         if not (run_dir / "model.pt").exists():
             assert any(line.startswith(f"# skipping {run_dir.name}: not shipped")
                        for line in lines)
-    a3c = next(line for line in lines if line.startswith("rlcourse train a3c"))
+    a3c = next(line for line in lines if line.startswith("rlcourse train a3c --env LunarLander"))
     assert f"--out {comparison.shipped_run('a3c', 'lunar-lander')} " in a3c
     dqn = next(line for line in lines if line.startswith("rlcourse train dqn --env LunarLander"))
     assert dqn.endswith(f"--out {comparison.shipped_run('dqn', 'lunar-lander')}")

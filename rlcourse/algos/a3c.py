@@ -21,8 +21,10 @@ Each worker repeats, without any lock (Hogwild, Recht et al. 2011):
 
 A shared counter of environment steps stops every worker at ``total_steps``. The main process
 reads the workers' episodes and update metrics from a queue, shows one progress bar, evaluates
-the shared network now and then (keep-best) and returns what every trainer returns, so the run
-directory, ``rlcourse evaluate`` and ``rlcourse video`` are the same as for A2C.
+a frozen copy of the shared network now and then (keep-best: the workers go on writing into
+the shared one meanwhile, so the copy is what is kept) and returns what every trainer
+returns, so the run directory, ``rlcourse evaluate`` and ``rlcourse video`` are the same as
+for A2C.
 
 Processes start with the ``fork`` method: a worker begins as a copy of the main process, so a
 function defined in a notebook cell (a student's ``update_fn``) reaches it unchanged, and the
@@ -463,11 +465,17 @@ def train(config: A3CConfig, progress: bool | None = None,
                                args=(rank, config, spec, global_model, optimizer, counter, stop,
                                      messages, update_fn))
                for rank in range(config.worker_count)]
+    # The workers keep writing into global_model while an evaluation plays (Hogwild), so the
+    # evaluation plays a frozen copy, and that copy is what is kept when it is the best.
+    evaluated_model = ActorCritic(spec)
+
+    def evaluate_a_copy() -> Any:
+        evaluated_model.load_state_dict(global_model.state_dict())
+        return greedy_evaluation(evaluated_model, config, observation_space, action_space)
+
     keep_best = KeepBest(
-        config.eval_interval, config.total_steps,
-        evaluate=lambda: greedy_evaluation(global_model, config, observation_space,
-                                           action_space),
-        state=global_model.state_dict,
+        config.eval_interval, config.total_steps, evaluate=evaluate_a_copy,
+        state=evaluated_model.state_dict,
         on_best=None if on_best is None else (
             lambda steps, kept: on_best(steps, a2c_checkpoint(spec, kept, config, steps, None,
                                                               "a3c"))),
