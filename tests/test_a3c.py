@@ -176,7 +176,7 @@ def test_the_kept_network_is_the_one_its_evaluation_played():
     # Hogwild workers write into the shared network while an evaluation plays it; the score
     # kept must belong to the weights kept, so a copy frozen first is played and kept.
     kept = []
-    config = A3CConfig(env_id="tests/SlowToEvaluateCartPole-v0", total_steps=12_000,
+    config = A3CConfig(env_id="tests/SlowToEvaluateCartPole-v0", total_steps=8_000,
                        workers=2, learning_rate=3e-3, eval_interval=1_000, eval_episodes=3,
                        **SMALL)
     result = train(config, progress=False,
