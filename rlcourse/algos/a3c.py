@@ -197,13 +197,13 @@ DEFAULTS: dict[str, dict] = {
     "BipedalWalker-v3": {**_DISCRETE_WALKER_SETTINGS, "total_steps": 2_500_000,
                          "ent_coef": 0.0, "init_log_std": -0.5},
     # Flappy Bird from the game's 12 features. notebooks/agents/a3c-FlappyBirdVector-v0 (seed 0,
-    # 4 workers on one core, 6M steps, 4,195 s): 27.22 pipes over 100 test episodes (max 112),
-    # short of the comparison report's 109.78. One worker (entropy 0.01) collapsed to never
-    # flapping, and two (entropy 0.03) to flapping half the time, both within 350k steps; 4
-    # workers with the step annealed to 0 kept learning, and the evaluations (10 episodes every
-    # 100k) still rose at the end: the network kept is step 5.7M's, so a longer run may do
-    # better.
-    "rlcourse/FlappyBirdVector-v0": {**_LUNAR_LANDER_SETTINGS, "total_steps": 6_000_000,
+    # 4 workers on one core, stopped by Ctrl-C after 6,462 s at step 7.24M of 9M): 47.93
+    # pipes over 100 test episodes (max 140), short of the comparison report's 109.78. One
+    # worker (entropy 0.01) collapsed to never flapping, and two (entropy 0.03) to flapping half
+    # the time, both within 350k steps; 4 workers with the step annealed to 0 kept learning,
+    # and the evaluations (10 episodes every 100k, returns) still rose when the run was
+    # stopped: the network kept is step 6.9M's (292.2). The 6M-step run before it tested 27.22.
+    "rlcourse/FlappyBirdVector-v0": {**_LUNAR_LANDER_SETTINGS, "total_steps": 9_000_000,
                                      "workers": 4, "learning_rate": 3e-4, "anneal_lr": True,
                                      "ent_coef": 0.01, "hidden_sizes": [128, 128],
                                      "value_hidden_sizes": [128, 128],
