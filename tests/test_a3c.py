@@ -304,18 +304,18 @@ def test_a3c_solves_cartpole_with_two_workers():
     assert score.mean >= 475, score
 
 
-@pytest.mark.parametrize(("env_id", "at_least"), [
-    ("LunarLander-v3", 180),  # 100 episodes: 209.42 (README)
+@pytest.mark.parametrize(("env_id", "info_key", "at_least"), [
+    ("LunarLander-v3", None, 180),  # 100 episodes: 209.42 (README)
     # 100 episodes: 91.43, the first 10 of them 27.75; the run's greedy policies of its first
     # 800k steps, which fall, scored -90 to -125.
-    ("rlcourse/BipedalWalkerDiscrete-v0", 0),
+    ("rlcourse/BipedalWalkerDiscrete-v0", None, 0),
     # The Gaussian policy on the continuous walker; 100 episodes: 190.18, these 10: 177.44.
-    ("BipedalWalker-v3", 100),
+    ("BipedalWalker-v3", None, 100),
     # Pipes passed, not the return; 100 episodes: 47.93 (max 140), these 10: 54.8 (a random
     # policy passes none). Its defaults pin the run's 4 workers.
-    ("rlcourse/FlappyBirdVector-v0", 40),
+    ("rlcourse/FlappyBirdVector-v0", "score", 40),
 ])
-def test_shipped_agent_is_the_defaults_run_and_scores(capsys, env_id, at_least):
+def test_shipped_agent_is_the_defaults_run_and_scores(capsys, env_id, info_key, at_least):
     run_dir = agent_dir("a3c", env_id)
     config = json.loads((run_dir / "config.json").read_text())
     assert config["algo"] == "a3c"
@@ -325,11 +325,10 @@ def test_shipped_agent_is_the_defaults_run_and_scores(capsys, env_id, at_least):
     header = (run_dir / "metrics.csv").read_text().splitlines()[0]
     assert header.endswith(",worker")
     capsys.readouterr()
-    flappy = "Flappy" in env_id
     assert main(["evaluate", str(run_dir), "--episodes", "10", "--seed", "10000", "--json"]
-                + (["--info", "score"] if flappy else [])) == 0
+                + (["--info", info_key] if info_key else [])) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert (summary["score"] if flappy else summary)["mean"] >= at_least, summary
+    assert (summary[info_key] if info_key else summary)["mean"] >= at_least, summary
 
 
 def test_a_students_shared_optimiser_drives_the_run():
