@@ -311,9 +311,10 @@ def test_a3c_solves_cartpole_with_two_workers():
     ("rlcourse/BipedalWalkerDiscrete-v0", None, 0),
     # The Gaussian policy on the continuous walker; 100 episodes: 190.18, these 10: 177.44.
     ("BipedalWalker-v3", None, 100),
-    # Pipes passed, not the return; 100 episodes: 47.93 (max 140), these 10: 54.8 (a random
-    # policy passes none). Its defaults pin the run's 4 workers.
-    ("rlcourse/FlappyBirdVector-v0", "score", 40),
+    # Pipes passed, not the return; 100 episodes: 169.03 (max 264), these 10: 167.2 (a random
+    # policy passes none; the agent shipped before this one, 54.8). Its defaults pin the run's
+    # 4 workers.
+    ("rlcourse/FlappyBirdVector-v0", "score", 120),
 ])
 def test_shipped_agent_is_the_defaults_run_and_scores(capsys, env_id, info_key, at_least):
     run_dir = agent_dir("a3c", env_id)

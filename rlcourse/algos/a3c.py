@@ -197,13 +197,13 @@ DEFAULTS: dict[str, dict] = {
     "BipedalWalker-v3": {**_DISCRETE_WALKER_SETTINGS, "total_steps": 2_500_000,
                          "ent_coef": 0.0, "init_log_std": -0.5},
     # Flappy Bird from the game's 12 features. notebooks/agents/a3c-FlappyBirdVector-v0 (seed 0,
-    # 4 workers on one core, stopped by Ctrl-C after 6,462 s at step 7.24M of 9M): 47.93
-    # pipes over 100 test episodes (max 140), short of the comparison report's 109.78. One
-    # worker (entropy 0.01) collapsed to never flapping, and two (entropy 0.03) to flapping half
-    # the time, both within 350k steps; 4 workers with the step annealed to 0 kept learning,
-    # and the evaluations (10 episodes every 100k, returns) still rose when the run was
-    # stopped: the network kept is step 6.9M's (292.2). The 6M-step run before it tested 27.22.
-    "rlcourse/FlappyBirdVector-v0": {**_LUNAR_LANDER_SETTINGS, "total_steps": 9_000_000,
+    # 4 workers on 2 cores, 12M steps in 3,592 s): 169.03 pipes over 100 test episodes (max 264,
+    # the 10,000-frame cap), above the comparison report's 109.78. One worker (entropy 0.01)
+    # collapsed to never flapping, and two (entropy 0.03) to flapping half the time, both within
+    # 350k steps; 4 workers with the step annealed to 0 kept learning. The evaluations (10
+    # episodes every 100k, returns) rose until about 8M steps; the network kept is step 8.3M's
+    # (940). A 9M-step schedule stopped at 7.24M tested 47.93, a 6M-step run 27.22.
+    "rlcourse/FlappyBirdVector-v0": {**_LUNAR_LANDER_SETTINGS, "total_steps": 12_000_000,
                                      "workers": 4, "learning_rate": 3e-4, "anneal_lr": True,
                                      "ent_coef": 0.01, "hidden_sizes": [128, 128],
                                      "value_hidden_sizes": [128, 128],
