@@ -306,9 +306,9 @@ def test_a3c_solves_cartpole_with_two_workers():
 
 @pytest.mark.parametrize(("env_id", "info_key", "at_least"), [
     ("LunarLander-v3", None, 180),  # 100 episodes: 209.42 (README)
-    # 100 episodes: 91.43, the first 10 of them 27.75; the run's greedy policies of its first
-    # 800k steps, which fall, scored -90 to -125.
-    ("rlcourse/BipedalWalkerDiscrete-v0", None, 0),
+    # 100 episodes: 194.70, the first 10 of them 204.66; the run's greedy policies of its
+    # first 900k steps, which fall, scored -87 to -123.
+    ("rlcourse/BipedalWalkerDiscrete-v0", None, 150),
     # The Gaussian policy on the continuous walker; 100 episodes: 190.18, these 10: 177.44.
     ("BipedalWalker-v3", None, 100),
     # Pipes passed, not the return; 100 episodes: 169.03 (max 264), these 10: 167.2 (a random

@@ -169,14 +169,17 @@ _LUNAR_LANDER_SETTINGS: dict = {
     "gae_lambda": 0.95, "ent_coef": 0.001, "max_grad_norm": 0.5, "eval_interval": 50_000,
     "eval_episodes": 20}
 
-# notebooks/agents/a3c-BipedalWalkerDiscrete-v0 (seed 0, 2 workers): 91.43 over 100 test
-# episodes, short of the comparison report's 185.33. LunarLander's settings with ten times the
+# notebooks/agents/a3c-BipedalWalkerDiscrete-v0 (seed 0, 2 workers, 4.5M steps in 2,028 s):
+# 194.70 over 100 test episodes, above the comparison report's 185.33 (by less than the
+# standard error of a 100-episode mean, about 14). LunarLander's settings with ten times the
 # entropy bonus, so that the 81-way softmax keeps trying actions through the first million
-# steps, in which every greedy policy falls or stands still. The network kept (step 3.4M,
-# 177.9 over 20 evaluation episodes) walks the whole course in about one test episode in five;
-# the evaluations after it scored between -56 and 147 (mostly 0-100). One worker with the
-# step annealed to 0 over 4.5M steps (anneal_lr) did worse: its best evaluation was 109.8.
-_DISCRETE_WALKER_SETTINGS: dict = {**_LUNAR_LANDER_SETTINGS, "total_steps": 10_000_000,
+# steps, in which every greedy policy falls or stands still. The evaluations are noisy (20
+# episodes; -110 to 149 between 1.3M and 4M steps); the network kept, step 4.1M's (217),
+# walks the whole course in half its test episodes. A 10M-step run kept the old way, before
+# evaluations played a frozen copy of the shared network, tested 91.43 (its kept evaluation
+# 177.9); one worker with the step annealed to 0 over 4.5M steps did worse (best evaluation
+# 109.8).
+_DISCRETE_WALKER_SETTINGS: dict = {**_LUNAR_LANDER_SETTINGS, "total_steps": 4_500_000,
                                    "ent_coef": 0.01, "eval_interval": 100_000}
 # On the hardcore course (rlcourse/BipedalWalkerHardcoreDiscrete-v0, not shipped yet) these
 # settings with one worker for 1.8M steps (1,767 s) never stopped falling: evaluations -90 to
