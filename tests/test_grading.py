@@ -296,18 +296,32 @@ def _as_user_wrapper(readable: list[Path], writable: list[Path], uid: int) -> li
 
     The machine stays as it is (same processes, same /tmp); only folders others cannot enter
     (a 0700 /root holding the clone or the interpreter, pytest's 0700 temporary root) are
-    covered by an empty tmpfs, and the needed trees are mounted back at their own paths.
+    covered by an empty tmpfs, and the needed trees are mounted back at their own paths. A
+    needed tree that is itself closed (a clone made in `mktemp -d`'s 0700 folder) becomes an
+    open tmpfs holding its own entries, mounted back one by one.
     """
     def enterable(path: Path) -> bool:
         return bool(path.stat().st_mode & stat.S_IXOTH)
 
-    trees = [(Path(os.path.realpath(p)), "--ro-bind") for p in readable]
-    trees += [(Path(os.path.realpath(p)), "--bind") for p in writable]
+    def closed_to_user(path: Path) -> bool:
+        return not enterable(path) and path.stat().st_uid != uid
+
+    requested = [(Path(os.path.realpath(p)), "--ro-bind") for p in readable]
+    requested += [(Path(os.path.realpath(p)), "--bind") for p in writable]
+    trees: list[tuple[Path, str]] = []
     hidden: set[Path] = set()
-    for tree, _ in trees:
-        if not enterable(tree) and tree.stat().st_uid != uid:
+    for tree, option in requested:
+        if not closed_to_user(tree):
+            trees.append((tree, option))
+            continue
+        entries = [e for e in sorted(tree.iterdir()) if not e.is_symlink()]
+        if (any(not enterable(a) for a in tree.parents)
+                or any(e.is_dir() and closed_to_user(e) for e in entries)):
             pytest.skip(f"{tree} is not enterable by other users, so no non-root grader can "
                         "use it")
+        hidden.add(tree)
+        trees += [(entry, option) for entry in entries]
+    for tree, _ in trees:
         closed = [a for a in reversed(tree.parents) if not enterable(a)]
         if closed and not any(h == closed[0] or h in closed[0].parents for h in hidden):
             hidden.add(closed[0])
