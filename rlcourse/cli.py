@@ -2,7 +2,7 @@
 
     rlcourse train ALGO --env ENV_ID [--seed N] [--total-steps N] [--out DIR [--overwrite]]
                    [--set k=v ...]
-    rlcourse evaluate DIR [--episodes 100] [--seed N] [--json]
+    rlcourse evaluate DIR [--episodes 100] [--seed N] [--json] [--env ENV_ID]
     rlcourse video DIR --out FILE.mp4
     rlcourse reproduce --list | ID [--quick] [--json] [--out DIR]
                        [--train [--dry-run] [--backend processes|ray] [--address ADDRESS]]
@@ -159,7 +159,35 @@ def _action_space(gym: Any, env_id: str) -> Any:
         env.close()
 
 
-def _load_agent(run_dir: str, deterministic: bool = True) -> tuple[Any, str]:
+def _spaces(env_id: str) -> tuple[Any, Any]:
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    try:
+        return env.observation_space, env.action_space
+    finally:
+        env.close()
+
+
+def _same_spaces(trained: Any, other: Any) -> bool:
+    """Whether an agent of one pair of spaces can act in the other: equal shapes, and equal
+    action sets (a Discrete's n, a Box's bounds)."""
+    import gymnasium as gym
+
+    (trained_obs, trained_act), (other_obs, other_act) = trained, other
+    if trained_obs.shape != other_obs.shape or type(trained_act) is not type(other_act):
+        return False
+    if isinstance(trained_act, gym.spaces.Box):
+        return bool(trained_act.shape == other_act.shape
+                    and (trained_act.low == other_act.low).all()
+                    and (trained_act.high == other_act.high).all())
+    return trained_act == other_act
+
+
+def _load_agent(run_dir: str, deterministic: bool = True,
+                env_id: str | None = None) -> tuple[Any, str]:
+    """The run's greedy (or sampling) ``act_fn`` and the environment it plays: the one it was
+    trained on, or ``env_id``, which must have the same observation and action spaces."""
     import rlcourse  # noqa: F401
     from rlcourse.algos.registry import act_fn_from_checkpoint
     from rlcourse.checkpoints import load_checkpoint
@@ -168,7 +196,18 @@ def _load_agent(run_dir: str, deterministic: bool = True) -> tuple[Any, str]:
     try:
         config = read_config(run_dir)
         checkpoint = load_checkpoint(Path(run_dir) / "model.pt")
-        return act_fn_from_checkpoint(checkpoint, config["env_id"], deterministic), config["env_id"]
+        if env_id is not None and env_id != config["env_id"]:
+            from rlcourse.envs.vector import check_env_id
+
+            check_env_id(env_id)  # a ValueError naming close matches, reported as usage
+            other = _spaces(env_id)
+            if not _same_spaces(_spaces(config["env_id"]), other):
+                raise UsageError(
+                    f"--env {env_id}: its observation and action spaces {other} differ from "
+                    f"those of {config['env_id']}, which the agent in {run_dir} was trained "
+                    "on; name an environment with the same spaces")
+        env_id = env_id or config["env_id"]
+        return act_fn_from_checkpoint(checkpoint, env_id, deterministic), env_id
     except (FileNotFoundError, ValueError, KeyError) as error:
         raise UsageError(str(error)) from None
 
@@ -180,7 +219,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {args.episodes}")
-    act_fn, env_id = _load_agent(args.dir, deterministic=not args.stochastic)
+    act_fn, env_id = _load_agent(args.dir, deterministic=not args.stochastic, env_id=args.env)
     result = evaluate(act_fn, env_id, episodes=args.episodes, seed=args.seed,
                       info_key=args.info)
     summary = result.summary()
@@ -317,6 +356,10 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--episodes", type=int, default=100)
     evaluate.add_argument("--seed", type=int, default=0)
     evaluate.add_argument("--json", action="store_true")
+    evaluate.add_argument("--env", metavar="ENV_ID",
+                          help="play another environment with the same observation and "
+                               "action spaces (default: the one trained on), e.g. the plain "
+                               "walker's agent on the hardcore course")
     evaluate.add_argument("--info", metavar="KEY",
                           help="also summarise this entry of each episode's final info (Flappy "
                                "Bird: score, the pipes passed)")

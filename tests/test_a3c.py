@@ -189,6 +189,43 @@ def test_the_kept_network_is_the_one_its_evaluation_played():
         assert replayed.mean == scores[steps], f"the network kept at step {steps}"
 
 
+
+def test_init_from_starts_the_shared_network_from_a_saved_agent(tmp_path):
+    # A run that never changes its network (an update that applies nothing) must return the
+    # weights of the agent named by init_from, not a fresh initialisation.
+    def no_update(local_model, global_model, optimizer, rollout, config):
+        return {}
+
+    config = A3CConfig(total_steps=400, workers=1, **SMALL)
+    saved = train(config, progress=False)
+    (tmp_path / "saved").mkdir()
+    from rlcourse.checkpoints import save_checkpoint
+
+    save_checkpoint(tmp_path / "saved" / "model.pt", saved.checkpoint())
+    for init_from in (tmp_path / "saved", tmp_path / "saved" / "model.pt"):
+        started = train(A3CConfig(total_steps=400, workers=1, seed=1, init_from=str(init_from),
+                                  **SMALL), progress=False, update_fn=no_update)
+        fresh = train(A3CConfig(total_steps=400, workers=1, seed=1, **SMALL), progress=False,
+                      update_fn=no_update)
+        for a, b, c in zip(started.model.parameters(), saved.model.parameters(),
+                           fresh.model.parameters(), strict=True):
+            assert torch.equal(a, b) and not torch.equal(a, c)
+
+
+def test_init_from_refuses_a_missing_run_or_another_network(tmp_path):
+    with pytest.raises(FileNotFoundError, match="init_from=.*no checkpoint there"):
+        train(A3CConfig(total_steps=100, workers=1, init_from=str(tmp_path), **SMALL),
+              progress=False)
+    from rlcourse.checkpoints import save_checkpoint
+
+    save_checkpoint(tmp_path / "model.pt",
+                    train(A3CConfig(total_steps=100, workers=1, **SMALL),
+                          progress=False).checkpoint())
+    with pytest.raises(ValueError, match=r"differs from the one this run builds.*same layer"):
+        train(A3CConfig(total_steps=100, workers=1, init_from=str(tmp_path),
+                        hidden_sizes=[8], value_hidden_sizes=[16]), progress=False)
+
+
 @pytest.mark.parametrize("anneal_lr", [False, True])
 def test_anneal_lr_decays_the_step_size_along_the_shared_step_counter(anneal_lr):
     context = mp.get_context("fork")  # shared arrays: the update runs in the forked worker
@@ -309,6 +346,9 @@ def test_a3c_solves_cartpole_with_two_workers():
     # 100 episodes: 194.70, the first 10 of them 204.66; the run's greedy policies of its
     # first 900k steps, which fall, scored -87 to -123.
     ("rlcourse/BipedalWalkerDiscrete-v0", None, 150),
+    # The hardcore course, started from the discrete walker's agent; 100 episodes: -14.98
+    # (the report's 24.47), these 10: 2.09. The agent it started from scored -67.15 over the 100.
+    ("rlcourse/BipedalWalkerHardcoreDiscrete-v0", None, -35),
     # The Gaussian policy on the continuous walker; 100 episodes: 190.18, these 10: 177.44.
     ("BipedalWalker-v3", None, 100),
     # Pipes passed, not the return; 100 episodes: 169.03 (max 264), these 10: 167.2 (a random

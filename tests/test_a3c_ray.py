@@ -51,6 +51,28 @@ def test_the_parameter_server_anneals_its_step_size_along_the_pushed_steps():
     assert rates == pytest.approx([1e-3, 6e-4, 2e-4])
 
 
+
+def test_the_parameter_server_starts_from_init_froms_weights():
+    import gymnasium as gym
+    import numpy as np
+    import torch
+
+    from rlcourse.algos.a2c import actor_critic_spec
+    from rlcourse.algos.a3c_ray import ParameterServer
+    from rlcourse.networks import ActorCritic
+
+    config = A3CConfig(total_steps=100, hidden_sizes=[4], value_hidden_sizes=[4])
+    env = gym.make("CartPole-v1")
+    spec = actor_critic_spec(env.observation_space, env.action_space, config)
+    torch.manual_seed(123)  # not the server's seed: a fresh network would differ
+    saved = ActorCritic(spec).state_dict()
+    server = ParameterServer(spec.to_dict(), config, None, saved)
+    for value, expected in zip(server.parameters(), saved.values(), strict=True):
+        assert np.array_equal(value, expected.numpy())
+    fresh = ParameterServer(spec.to_dict(), config)
+    assert not all(np.array_equal(a, b) for a, b in zip(fresh.parameters(),
+                                                       server.parameters(), strict=True))
+
 @pytest.mark.learning
 def test_a3c_on_ray_learns_cartpole(local_ray):
     config = A3CConfig(**{**DEFAULTS["CartPole-v1"], "seed": 0, "workers": 2,

@@ -43,6 +43,17 @@ def test_evaluate_json(run_dir, capsys):
     assert summary["episodes"] == 5 and summary["min"] <= summary["mean"] <= summary["max"]
 
 
+def test_evaluate_on_another_environment_with_the_same_spaces(run_dir, capsys):
+    # CartPole-v0 has CartPole-v1's spaces and ends episodes at 200 steps instead of 500.
+    assert main(["evaluate", str(run_dir), "--episodes", "3", "--json", "--env",
+                 "CartPole-v0"]) == 0
+    assert json.loads(capsys.readouterr().out)["max"] <= 200
+    assert main(["evaluate", str(run_dir), "--episodes", "1", "--env", "Acrobot-v1"]) == 2
+    assert "differ from those of CartPole-v1" in capsys.readouterr().err
+    assert main(["evaluate", str(run_dir), "--episodes", "1", "--env", "CartPole-v9"]) == 2
+    assert "CartPole-v1" in capsys.readouterr().err
+
+
 def test_video(run_dir, tmp_path, capsys):
     out = tmp_path / "agent.mp4"
     assert main(["video", str(run_dir), "--out", str(out), "--max-steps", "30"]) == 0

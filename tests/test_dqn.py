@@ -148,6 +148,25 @@ def test_same_seed_same_metrics():
     assert train(short_config(seed=6), progress=False).log.returns != first.log.returns
 
 
+def test_init_from_starts_the_q_network_from_a_saved_agent(tmp_path):
+    from rlcourse.checkpoints import save_checkpoint
+
+    saved = train(short_config(), progress=False)
+    save_checkpoint(tmp_path / "model.pt", saved.checkpoint())
+    # learning_starts beyond the run: no update, so the networks stay as they started.
+    untrained = {"total_steps": 600, "learning_starts": 1_000, "seed": 6}
+    started = train(short_config(init_from=str(tmp_path), **untrained), progress=False)
+    fresh = train(short_config(**untrained), progress=False)
+    for name, tensor in saved.q_net.state_dict().items():
+        assert torch.equal(started.q_net.state_dict()[name], tensor)
+        assert not torch.equal(fresh.q_net.state_dict()[name], tensor)
+    with pytest.raises(ValueError, match=r"differs from the one this run builds.*hidden_sizes"):
+        train(short_config(init_from=str(tmp_path), hidden_sizes=[8]), progress=False)
+    with pytest.raises(ValueError, match="not a dqn checkpoint"):
+        save_checkpoint(tmp_path / "other.pt", {**saved.checkpoint(), "algo": "a3c"})
+        train(short_config(init_from=str(tmp_path / "other.pt")), progress=False)
+
+
 def test_every_option_trains_and_counts_steps():
     result = train(short_config(total_steps=1_500, num_envs=1, dueling=True, double=False,
                                 n_step=1, tau=0.01, loss="mse"), progress=False)

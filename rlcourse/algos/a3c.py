@@ -61,7 +61,7 @@ from rlcourse.algos.a2c import (
     greedy_evaluation,
 )
 from rlcourse.algos.a2c import act_fn_from_checkpoint as _actor_critic_act_fn_from_checkpoint
-from rlcourse.algos.base import TrainingFailed
+from rlcourse.algos.base import TrainingFailed, initial_weights
 from rlcourse.envs.vector import check_env_id, make_vector_env
 from rlcourse.evaluation import ActFn
 from rlcourse.networks import ActorCritic, ActorCriticSpec
@@ -123,6 +123,9 @@ class A3CConfig:
     eval_seed: int = 1_000_000
     stop_return: float = math.inf
     """Stop once a greedy evaluation's mean reaches this (inf: never)."""
+    init_from: str = ""
+    """A run directory (or its ``model.pt``) of an A3C agent whose network this run starts
+    from, e.g. the plain walker's for the hardcore course; empty: a random initialisation."""
     backend: str = "processes"
     """``processes`` (forked workers on this machine, Hogwild) or ``ray`` (Ray actors with a
     parameter server, on a local Ray instance or the cluster at ``address``)."""
@@ -181,9 +184,16 @@ _LUNAR_LANDER_SETTINGS: dict = {
 # 109.8).
 _DISCRETE_WALKER_SETTINGS: dict = {**_LUNAR_LANDER_SETTINGS, "total_steps": 4_500_000,
                                    "ent_coef": 0.01, "eval_interval": 100_000}
-# On the hardcore course (rlcourse/BipedalWalkerHardcoreDiscrete-v0, not shipped yet) these
-# settings with one worker for 1.8M steps (1,767 s) never stopped falling: evaluations -90 to
-# -123, against the comparison report's A3C at 24.47.
+# The hardcore course starts from the discrete walker's agent (init_from, a curriculum), which
+# walks the plain course but mostly falls on this one (-67.15 over the 100 hardcore test
+# episodes, max 88.32). notebooks/agents/a3c-BipedalWalkerHardcoreDiscrete-v0 (seed 0, 2
+# workers, 12M steps in 4,517 s): -14.98 over 100 test episodes, below the comparison report's
+# A3C at 24.47 (above its DDPG, -25.61). Evaluations of 30 episodes every 200k rose slowly from
+# -69 to -3 by 7.4M and 23 at 9.6M (the network kept), then scored -36 to 9. From scratch, with
+# one worker for 1.8M steps (1,767 s), the same settings never stopped falling (-90 to -123).
+_HARDCORE_WALKER_SETTINGS: dict = {**_DISCRETE_WALKER_SETTINGS, "total_steps": 12_000_000,
+                                   "init_from": "notebooks/agents/a3c-BipedalWalkerDiscrete-v0",
+                                   "eval_interval": 200_000, "eval_episodes": 30}
 
 # Tuned defaults per environment, measured on a 2-core CPU; anything not listed keeps the default.
 DEFAULTS: dict[str, dict] = {
@@ -192,6 +202,7 @@ DEFAULTS: dict[str, dict] = {
                     "eval_interval": 10_000, "eval_episodes": 20, "stop_return": 500.0},
     "LunarLander-v3": _LUNAR_LANDER_SETTINGS,
     "rlcourse/BipedalWalkerDiscrete-v0": _DISCRETE_WALKER_SETTINGS,
+    "rlcourse/BipedalWalkerHardcoreDiscrete-v0": _HARDCORE_WALKER_SETTINGS,
     # notebooks/agents/a3c-BipedalWalker-v3 (seed 0, 2 workers): 190.18 over 100 test episodes,
     # the Gaussian policy on the walker's own torques, beside the discrete walker. No entropy
     # bonus; a standard deviation starting at exp(-0.5) = 0.61 of the unit torque range. The
@@ -456,12 +467,17 @@ def train(config: A3CConfig, progress: bool | None = None,
     probe.close()
     seed_everything(config.seed)
     spec = actor_critic_spec(observation_space, action_space, config)
+    initial_state = (initial_weights(config.init_from, "a3c", "actor_critic", spec.to_dict())
+                     if config.init_from else None)
     if config.backend == "ray":
         from rlcourse.algos.a3c_ray import train_on_ray
 
         return train_on_ray(config, spec, observation_space, action_space, progress, callback,
-                            on_best, update_fn, optimizer_fn)
-    global_model = ActorCritic(spec).share_memory()
+                            on_best, update_fn, optimizer_fn, initial_state)
+    global_model = ActorCritic(spec)
+    if initial_state is not None:
+        global_model.load_state_dict(initial_state)
+    global_model.share_memory()
     optimizer = (optimizer_fn or make_shared_optimizer)(global_model, config)
     counter, stop, messages = context.Value("q", 0), context.Event(), context.Queue()
     workers = [context.Process(target=run_worker, daemon=True, name=f"a3c-worker-{rank}",

@@ -72,11 +72,14 @@ class ParameterServer:
     """Holds the global actor-critic and its optimiser; applies pushed gradients in turn."""
 
     def __init__(self, spec: dict, config: A3CConfig,
-                 optimizer_fn: OptimizerFn | None = None) -> None:
+                 optimizer_fn: OptimizerFn | None = None,
+                 initial_state: dict | None = None) -> None:
         torch.set_num_threads(1)
         torch.manual_seed(config.seed)
         self.config = config
         self.model = ActorCritic(spec)
+        if initial_state is not None:  # config.init_from's weights, read by the driver
+            self.model.load_state_dict(initial_state)
         # The same optimiser as with processes (its statistics are shared with no one here).
         self.optimizer = (optimizer_fn or make_shared_optimizer)(self.model, config)
         self.steps = 0
@@ -187,15 +190,17 @@ def train_on_ray(config: A3CConfig, spec: ActorCriticSpec, observation_space: An
                  callback: Callable[[int, EpisodeLog], bool] | None = None,
                  on_best: Callable[[int, dict], None] | None = None,
                  update_fn: UpdateFn | None = None,
-                 optimizer_fn: OptimizerFn | None = None) -> TrainResult:
-    """``rlcourse.algos.a3c.train`` with ``backend="ray"`` (see the module docstring)."""
+                 optimizer_fn: OptimizerFn | None = None,
+                 initial_state: dict | None = None) -> TrainResult:
+    """``rlcourse.algos.a3c.train`` with ``backend="ray"`` (see the module docstring);
+    ``initial_state``: the weights the server's network starts from (``config.init_from``)."""
     ray = _require_ray()
     started_here = not ray.is_initialized()
     if started_here:
         init_ray(config.address, config.worker_count)
     server_class = ray.remote(num_cpus=0)(ParameterServer)
     worker_class = ray.remote(num_cpus=1)(RayWorker)
-    server = server_class.remote(spec.to_dict(), config, optimizer_fn)
+    server = server_class.remote(spec.to_dict(), config, optimizer_fn, initial_state)
     workers = [worker_class.remote(rank, spec.to_dict(), config, update_fn)
                for rank in range(config.worker_count)]
     global_model = ActorCritic(spec)  # the driver's copy, for evaluations and the result

@@ -130,6 +130,53 @@ def network_entry(checkpoint: dict[str, Any], name: str, algo: str) -> tuple[dic
 
 
 
+def initial_weights(init_from: str, algo: str, name: str,
+                    spec: dict[str, Any]) -> dict[str, Any]:
+    """The state dict a run starts from instead of a random initialisation: network ``name``
+    of the ``algo`` agent saved in ``init_from`` (a run directory or its ``model.pt``; a
+    relative path not found from the current folder is read from the repository's root).
+
+    Used for a curriculum, e.g. the plain BipedalWalker's agent as the start of the hardcore
+    course's. The saved network must be the one this run builds (``spec``: the same
+    observation and action shapes and layer sizes), else a ValueError says what differs.
+    """
+    from pathlib import Path
+
+    from rlcourse.checkpoints import load_checkpoint
+
+    path = Path(init_from)
+    if not path.exists() and not path.is_absolute():
+        # The shipped agents' commands name notebooks/agents/...: relative to the repository,
+        # so that a retraining started from elsewhere (a Ray task's folder) finds them too.
+        path = Path(__file__).resolve().parents[2] / init_from
+    if path.is_dir():
+        path = path / "model.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"init_from={init_from!r}: no checkpoint there; expected a run "
+                                "directory holding model.pt, or the model.pt itself")
+    saved_spec, state = network_entry(load_checkpoint(path), name, algo)
+    saved_spec, spec = _as_plain(saved_spec), _as_plain(spec)
+    if saved_spec != spec:
+        differences = sorted(key for key in set(saved_spec) | set(spec)
+                             if saved_spec.get(key) != spec.get(key))
+        raise ValueError(
+            f"init_from={init_from!r}: its {name} network differs from the one this run builds "
+            f"in {differences} (saved: {[saved_spec.get(k) for k in differences]}, this run: "
+            f"{[spec.get(k) for k in differences]}); it needs the same observation and action "
+            "spaces and the same layer sizes")
+    return state
+
+
+def _as_plain(value: Any) -> Any:
+    """Tuples as lists, recursively, so that a spec read back from disk compares equal."""
+    if isinstance(value, dict):
+        return {key: _as_plain(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_as_plain(item) for item in value]
+    return value
+
+
+
 def policy_act_fn_from_checkpoint(checkpoint: dict[str, Any], env_id: str, algo: str,
                                   deterministic: bool = True) -> ActFn:
     """The ``"policy"`` network of an ``algo`` checkpoint as ``actions = act_fn(observations)``:

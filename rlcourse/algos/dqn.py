@@ -56,7 +56,7 @@ import torch
 from torch import nn
 
 import rlcourse.envs.flappy  # noqa: F401  (registers the course's Flappy Bird ids)
-from rlcourse.algos.base import make_checkpoint, network_entry
+from rlcourse.algos.base import initial_weights, make_checkpoint, network_entry
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate
 from rlcourse.networks import QNetwork, q_network_spec_for
@@ -146,6 +146,10 @@ class DQNConfig:
     stop_return: float = math.inf
     """Stop once a greedy evaluation's mean reaches this (inf: never). The earliest of tied
     evaluations is kept anyway, so at the task's best score this only saves time."""
+    init_from: str = ""
+    """A run directory (or its ``model.pt``) of a DQN agent whose Q-network this run starts
+    from (the target network too), e.g. the plain walker's for the hardcore course; empty: a
+    random initialisation. The replay memory starts empty either way."""
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first setting that is out of range."""
@@ -518,6 +522,12 @@ def train(config: DQNConfig, progress: bool | None = None,
                              f"environment and 1-step targets (got num_envs={config.num_envs}, "
                              f"n_step={config.n_step})")
         q_net = QNetwork(spec)
+        if config.init_from:
+            try:
+                q_net.load_state_dict(initial_weights(config.init_from, "dqn", "q", spec))
+            except (OSError, ValueError):
+                envs.close()
+                raise
         target_net = copy.deepcopy(q_net).requires_grad_(False)
         # fused: one kernel for the whole parameter update, measurably faster for small nets.
         optimizer = torch.optim.Adam(q_net.parameters(), lr=config.learning_rate,
