@@ -129,7 +129,6 @@ def network_entry(checkpoint: dict[str, Any], name: str, algo: str) -> tuple[dic
     return networks[name]["spec"], networks[name]["state"]
 
 
-
 def initial_weights(init_from: str, algo: str, name: str,
                     spec: dict[str, Any]) -> dict[str, Any]:
     """The state dict a run starts from instead of a random initialisation: network ``name``
@@ -174,7 +173,6 @@ def _as_plain(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [_as_plain(item) for item in value]
     return value
-
 
 
 def policy_act_fn_from_checkpoint(checkpoint: dict[str, Any], env_id: str, algo: str,
