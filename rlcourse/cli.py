@@ -32,7 +32,6 @@ class UsageError(Exception):
 
 
 def _train(args: argparse.Namespace) -> int:
-    import gymnasium as gym
 
     import rlcourse  # noqa: F401  (registers the course's environments)
     from rlcourse.algos.registry import (
@@ -47,7 +46,7 @@ def _train(args: argparse.Namespace) -> int:
     try:
         algorithm = get_algorithm(args.algo)
         check_env_id(args.env)  # a clear error for an unknown id, before anything is built
-        check_action_space(algorithm, args.env, _action_space(gym, args.env))
+        check_action_space(algorithm, args.env, _spaces(args.env)[1])
         overrides = parse_overrides(algorithm.config_type(), args.set or [])
         if args.seed is not None:
             overrides["seed"] = args.seed
@@ -151,15 +150,8 @@ class _StopOnCtrlC:
             signal.signal(signal.SIGINT, self._previous)
 
 
-def _action_space(gym: Any, env_id: str) -> Any:
-    env = gym.make(env_id)
-    try:
-        return env.action_space
-    finally:
-        env.close()
-
-
 def _spaces(env_id: str) -> tuple[Any, Any]:
+    """``(observation_space, action_space)`` of ``env_id``, from an instance made and closed."""
     import gymnasium as gym
 
     env = gym.make(env_id)
