@@ -32,7 +32,6 @@ class UsageError(Exception):
 
 
 def _train(args: argparse.Namespace) -> int:
-
     import rlcourse  # noqa: F401  (registers the course's environments)
     from rlcourse.algos.registry import (
         build_config,
