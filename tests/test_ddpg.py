@@ -189,6 +189,59 @@ def test_same_seed_same_run_and_actions_inside_the_bounds():
     assert actions.shape == (50, 1) and np.all(np.abs(actions) <= 2.0)
 
 
+def test_init_from_starts_the_actor_and_warms_the_fresh_critics_up_alone(tmp_path,
+                                                                       monkeypatch):
+    from rlcourse.checkpoints import save_checkpoint
+
+    small = {"batch_size": 32, "actor_hidden_sizes": [16], "critic_hidden_sizes": [16]}
+    saved = td3.train(td3.TD3Config(total_steps=400, learning_starts=200, **small),
+                      progress=False)
+    save_checkpoint(tmp_path / "model.pt", saved.checkpoint())
+    saved_actor = saved.actor.state_dict()
+
+    def same_actor(actor):
+        return all(torch.equal(actor.state_dict()[k], v) for k, v in saved_actor.items())
+
+    # 100 warm-up steps with the loaded actor, then 200 steps in which only the critics learn.
+    config = td3.TD3Config(total_steps=300, learning_starts=100, critic_warmup_steps=200,
+                           seed=3, init_from=str(tmp_path), **small)
+    noise_draws = []
+    original_sample = ExplorationNoise.sample
+
+    def counting_sample(self, starting):
+        noise_draws.append(len(starting))
+        return original_sample(self, starting)
+
+    monkeypatch.setattr(ExplorationNoise, "sample", counting_sample)
+    warmed = td3.train(config, progress=False)
+    # Every acting step drew exploration noise for the actor's action, the warm-up's too: 300
+    # steps and the reset-only step after Pendulum's truncation at 200. Uniform warm-up actions
+    # would have drawn none for the first 100.
+    assert len(noise_draws) == 301
+    monkeypatch.setattr(ExplorationNoise, "sample", original_sample)
+    assert same_actor(warmed.actor) and same_actor(warmed.learner.actor_target)
+    assert warmed.gradient_steps == 201  # one after each step from the 100th to the 300th
+    assert not any("actor_loss" in row for row in warmed.updates.rows)
+    untouched = td3.train(replace(config, total_steps=99), progress=False)  # no update yet
+    assert untouched.gradient_steps == 0
+    for moved, initial in zip(warmed.learner.critic_targets.parameters(),
+                              untouched.learner.critic_targets.parameters(), strict=True):
+        assert not torch.equal(moved, initial)  # the targets followed the critics
+    # After the warm-up the actor learns.
+    on = td3.train(replace(config, total_steps=400), progress=False)
+    assert not same_actor(on.actor) and "actor_loss" in on.updates.rows[-1]
+    # Without init_from the actor starts from random weights.
+    assert not same_actor(td3.train(replace(config, init_from=""), progress=False).actor)
+    with pytest.raises(ValueError, match=r"differs from the one this run builds.*hidden_sizes"):
+        td3.train(replace(config, actor_hidden_sizes=[8]), progress=False)
+    with pytest.raises(ValueError, match="not a ddpg checkpoint"):
+        ddpg.train(replace(config, total_steps=10), progress=False)
+    with pytest.raises(FileNotFoundError, match="no checkpoint there"):
+        td3.train(replace(config, init_from=str(tmp_path / "missing")), progress=False)
+    with pytest.raises(ValueError, match="critic_warmup_steps"):
+        replace(config, critic_warmup_steps=-1).validate()
+
+
 def test_bad_settings_and_discrete_actions_are_refused_clearly(capsys):
     with pytest.raises(ValueError, match="exploration_noise must be"):
         DDPGConfig(exploration_noise="uniform").validate()

@@ -28,7 +28,9 @@ Exploration adds noise to ``mu_theta(s)`` before clipping to the bounds: Gaussia
 (``x <- x + theta (0 - x) + sigma N(0, 1)``, reset at each episode's start); ``sigma`` is
 constant, or falls linearly to ``exploration_final_sigma`` (the comparison report's DDPG
 decayed its noise from 1.0 to 0.1). The first ``learning_starts`` steps act uniformly at
-random, as TD3's code does.
+random, as TD3's code does. A curriculum (``init_from``) starts the actor from a saved agent's;
+its critics start fresh, so the first steps act with that actor and the critics learn alone for
+``critic_warmup_steps`` before the actor climbs them.
 
 One iteration, top to bottom:
   1. act with exploration noise and store the transitions in the replay memory;
@@ -52,7 +54,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from rlcourse.algos.base import make_checkpoint, network_entry
+from rlcourse.algos.base import initial_weights, make_checkpoint, network_entry
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate
 from rlcourse.networks import DeterministicActor, QCritic, observation_dim
@@ -82,7 +84,11 @@ class DDPGConfig:
     num_envs: int = 1
     buffer_size: int = 1_000_000
     learning_starts: int = 10_000
-    """Steps of uniformly random actions before learning starts."""
+    """Steps before learning starts, acting uniformly at random (with ``init_from``: the loaded
+    actor's actions plus exploration noise, so the memory holds the states it reaches)."""
+    critic_warmup_steps: int = 0
+    """Steps after ``learning_starts`` in which only the critics learn (their targets follow);
+    for ``init_from``, whose actor should climb a critic that has learnt its values first."""
     batch_size: int = 256
     gamma: float = 0.99
     tau: float = 0.005
@@ -126,6 +132,10 @@ class DDPGConfig:
     stop_return: float = math.inf
     """Stop once an evaluation's mean reaches this (inf: never)."""
     torch_threads: int = 1
+    init_from: str = ""
+    """A run directory (or its ``model.pt``) of the same algorithm whose actor, and actor
+    target, this run starts from: a curriculum. Its critics were not saved, so they start
+    fresh; see ``learning_starts`` and ``critic_warmup_steps``. "" starts from random weights."""
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first setting that is out of range."""
@@ -134,6 +144,7 @@ class DDPGConfig:
             (self.num_envs >= 1, "num_envs must be at least 1"),
             (self.buffer_size >= self.batch_size, "buffer_size must be at least batch_size"),
             (self.learning_starts >= 0, "learning_starts must be non-negative"),
+            (self.critic_warmup_steps >= 0, "critic_warmup_steps must be non-negative"),
             (self.batch_size >= 1, "batch_size must be at least 1"),
             (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
             (0.0 < self.tau <= 1.0, "tau must lie in (0, 1]"),
@@ -413,6 +424,15 @@ def train(config: DDPGConfig, progress: bool | None = None,
         low, high = action_space.low.astype(np.float32), action_space.high.astype(np.float32)
         obs_dim = observation_dim(envs.single_observation_space)
         learner = Learner(obs_dim, low, high, config)
+        if config.init_from:
+            try:
+                state = initial_weights(config.init_from, algo, "actor",
+                                        actor_spec(learner, config))
+            except (OSError, ValueError):
+                envs.close()
+                raise
+            learner.actor.load_state_dict(state)
+            learner.actor_target.load_state_dict(state)
         actor_optimizer = torch.optim.Adam(learner.actor.parameters(),
                                            lr=config.actor_learning_rate)
         critic_optimizer = torch.optim.Adam(learner.critics.parameters(),
@@ -440,7 +460,7 @@ def train(config: DDPGConfig, progress: bool | None = None,
             while stepper.steps < config.total_steps:
                 # 1. Act: uniformly at first, then mu(s) plus exploration noise, in the bounds.
                 obs = stepper.obs.reshape(config.num_envs, -1)
-                if stepper.steps < config.learning_starts:
+                if stepper.steps < config.learning_starts and not config.init_from:
                     actions = rng.uniform(low, high, size=(config.num_envs, len(low)))
                 else:
                     if config.exploration_final_sigma is not None:
@@ -460,15 +480,22 @@ def train(config: DDPGConfig, progress: bool | None = None,
                 new_steps = int(step.valid.sum())
                 steps_since_round += new_steps
 
-                # 2. Learn: critic every time, actor and targets every policy_delay-th time.
+                # 2. Learn: critic every time, actor and targets every policy_delay-th time
+                # (during the critics' warm-up only their targets, and not the actor, move).
                 if stepper.steps >= max(config.learning_starts, config.batch_size):
+                    warming_up = (stepper.steps
+                                  < config.learning_starts + config.critic_warmup_steps)
                     while steps_since_round >= config.train_freq:
                         steps_since_round -= config.train_freq
                         for _ in range(config.gradient_steps):
                             critic_updates += 1
+                            delayed_turn = critic_updates % config.policy_delay == 0
                             metrics = update(replay.sample(config.batch_size), learner,
                                              actor_optimizer, critic_optimizer, config,
-                                             critic_updates % config.policy_delay == 0)
+                                             delayed_turn and not warming_up)
+                            if warming_up and delayed_turn:
+                                soft_update(learner.critic_targets, learner.critics,
+                                            config.tau)
                             updates.add(stepper.steps, metrics)
                 else:
                     steps_since_round = 0
