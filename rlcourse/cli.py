@@ -33,6 +33,7 @@ class UsageError(Exception):
 
 def _train(args: argparse.Namespace) -> int:
     import rlcourse  # noqa: F401  (registers the course's environments)
+    from rlcourse.algos.base import InitFromError
     from rlcourse.algos.registry import (
         build_config,
         check_action_space,
@@ -79,6 +80,9 @@ def _train(args: argparse.Namespace) -> int:
         raise UsageError(str(error)) from None
     try:
         return _train_into(run, algorithm, config, args)
+    except InitFromError as error:  # raised before any training: nothing to keep
+        run.discard()
+        raise UsageError(str(error)) from None
     finally:
         run.close()  # the folder is free for the next training
 

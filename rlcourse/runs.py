@@ -140,6 +140,7 @@ class RunDirectory:
         self.config = dict(config)
         if self.path.exists() and not self.path.is_dir():
             raise ValueError(f"{self.path} is a file; a run directory must be a folder")
+        self._made_here = not self.path.exists()
         self.path.mkdir(parents=True, exist_ok=True)
         self._lock = _lock_folder(self.path)
         try:
@@ -160,6 +161,14 @@ class RunDirectory:
         if self._lock is not None:
             os.close(self._lock)
             self._lock = None
+
+    def discard(self) -> None:
+        """Undo a run that could not start: remove its files, and the folder if this run made
+        it and nothing else is in it, so the same ``--out`` can be used again."""
+        for name in RUN_FILES:
+            (self.path / name).unlink(missing_ok=True)
+        if self._made_here and not any(self.path.iterdir()):
+            self.path.rmdir()
 
     def save_best(self, steps: int, checkpoint: dict[str, Any]) -> None:
         """Keep the best network so far: ``model.pt``, and its step in ``config.json``."""

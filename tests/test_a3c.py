@@ -23,6 +23,7 @@ from rlcourse.algos.a3c import (
     make_shared_optimizer,
     train,
 )
+from rlcourse.algos.base import InitFromError
 from rlcourse.cli import main
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import evaluate
@@ -213,7 +214,7 @@ def test_init_from_starts_the_shared_network_from_a_saved_agent(tmp_path):
 
 
 def test_init_from_refuses_a_missing_run_or_another_network(tmp_path):
-    with pytest.raises(FileNotFoundError, match="init_from=.*no checkpoint there"):
+    with pytest.raises(InitFromError, match="init_from=.*no checkpoint there"):
         train(A3CConfig(total_steps=100, workers=1, init_from=str(tmp_path), **SMALL),
               progress=False)
     from rlcourse.checkpoints import save_checkpoint
@@ -221,7 +222,7 @@ def test_init_from_refuses_a_missing_run_or_another_network(tmp_path):
     save_checkpoint(tmp_path / "model.pt",
                     train(A3CConfig(total_steps=100, workers=1, **SMALL),
                           progress=False).checkpoint())
-    with pytest.raises(ValueError, match=r"differs from the one this run builds.*same layer"):
+    with pytest.raises(InitFromError, match=r"differs from the one this run builds.*same layer"):
         train(A3CConfig(total_steps=100, workers=1, init_from=str(tmp_path),
                         hidden_sizes=[8], value_hidden_sizes=[16]), progress=False)
 

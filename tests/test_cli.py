@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 import shutil
 import signal
 import subprocess
@@ -41,6 +42,30 @@ def test_evaluate_json(run_dir, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert set(summary) == {"mean", "std", "min", "max", "episodes"}
     assert summary["episodes"] == 5 and summary["min"] <= summary["mean"] <= summary["max"]
+
+
+def test_a_bad_init_from_is_a_usage_error_that_leaves_no_run_behind(tmp_path, capsys):
+    out = tmp_path / "run"
+    pendulum_agent = "notebooks/agents/td3-Pendulum-v1"  # read from the repository's root
+    cases = [  # (algo, env, init_from, what the error says)
+        ("dqn", "CartPole-v1", str(tmp_path / "missing"), "no checkpoint there"),
+        ("ddpg", "Pendulum-v1", pendulum_agent, "not a ddpg checkpoint"),
+        ("td3", "LunarLanderContinuous-v3", pendulum_agent,
+         r"differs from the one this run builds in \['action_high', 'action_low', "
+         r"'hidden_sizes', 'obs_dim'\]")]
+    for algo, env_id, init_from, message in cases:
+        assert main(["train", algo, "--env", env_id, "--total-steps", "100", "--set",
+                     f"init_from={init_from}", "--out", str(out), "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert re.search(f"rlcourse train: error: init_from=.*{message}", err), err
+        assert "Traceback" not in err and not out.exists()  # the same --out works again
+    # A folder that was there before, with a file of the user's, stays with that file only.
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert main(["train", "td3", "--env", "LunarLanderContinuous-v3", "--total-steps", "100",
+                 "--set", f"init_from={pendulum_agent}", "--out", str(out),
+                 "--no-progress"]) == 2
+    assert [p.name for p in out.iterdir()] == ["notes.txt"]
 
 
 def test_evaluate_on_another_environment_with_the_same_spaces(run_dir, capsys):

@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from rlcourse.algos import ddpg, td3
+from rlcourse.algos.base import InitFromError
 from rlcourse.algos.ddpg import (
     DDPGConfig,
     ExplorationNoise,
@@ -232,11 +233,11 @@ def test_init_from_starts_the_actor_and_warms_the_fresh_critics_up_alone(tmp_pat
     assert not same_actor(on.actor) and "actor_loss" in on.updates.rows[-1]
     # Without init_from the actor starts from random weights.
     assert not same_actor(td3.train(replace(config, init_from=""), progress=False).actor)
-    with pytest.raises(ValueError, match=r"differs from the one this run builds.*hidden_sizes"):
+    with pytest.raises(InitFromError, match=r"differs from the one this run builds.*hidden_siz"):
         td3.train(replace(config, actor_hidden_sizes=[8]), progress=False)
-    with pytest.raises(ValueError, match="not a ddpg checkpoint"):
+    with pytest.raises(InitFromError, match="not a ddpg checkpoint.*expected a ddpg agent"):
         ddpg.train(replace(config, total_steps=10), progress=False)
-    with pytest.raises(FileNotFoundError, match="no checkpoint there"):
+    with pytest.raises(InitFromError, match="no checkpoint there"):
         td3.train(replace(config, init_from=str(tmp_path / "missing")), progress=False)
     with pytest.raises(ValueError, match="critic_warmup_steps"):
         replace(config, critic_warmup_steps=-1).validate()

@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 import rlcourse.envs.flappy  # noqa: F401  (registers the course's Flappy Bird ids)
+from rlcourse.algos.base import InitFromError
 from rlcourse.algos.dqn import (
     DEFAULTS,
     DQNConfig,
@@ -160,9 +161,9 @@ def test_init_from_starts_the_q_network_from_a_saved_agent(tmp_path):
     for name, tensor in saved.q_net.state_dict().items():
         assert torch.equal(started.q_net.state_dict()[name], tensor)
         assert not torch.equal(fresh.q_net.state_dict()[name], tensor)
-    with pytest.raises(ValueError, match=r"differs from the one this run builds.*hidden_sizes"):
+    with pytest.raises(InitFromError, match=r"differs from the one this run builds.*hidden_siz"):
         train(short_config(init_from=str(tmp_path), hidden_sizes=[8]), progress=False)
-    with pytest.raises(ValueError, match="not a dqn checkpoint"):
+    with pytest.raises(InitFromError, match="not a dqn checkpoint"):
         save_checkpoint(tmp_path / "other.pt", {**saved.checkpoint(), "algo": "a3c"})
         train(short_config(init_from=str(tmp_path / "other.pt")), progress=False)
 

@@ -129,6 +129,11 @@ def network_entry(checkpoint: dict[str, Any], name: str, algo: str) -> tuple[dic
     return networks[name]["spec"], networks[name]["state"]
 
 
+class InitFromError(ValueError):
+    """``init_from`` names no checkpoint, or one this run cannot start from; the message says
+    what is wrong and what is accepted. Raised before any training, so nothing is lost."""
+
+
 def initial_weights(init_from: str, algo: str, name: str,
                     spec: dict[str, Any]) -> dict[str, Any]:
     """The state dict a run starts from instead of a random initialisation: network ``name``
@@ -137,7 +142,9 @@ def initial_weights(init_from: str, algo: str, name: str,
 
     Used for a curriculum, e.g. the plain BipedalWalker's agent as the start of the hardcore
     course's. The saved network must be the one this run builds (``spec``: the same
-    observation and action shapes and layer sizes), else a ValueError says what differs.
+    observation and action shapes and layer sizes). Raises ``InitFromError`` when there is no
+    checkpoint at ``init_from``, when it is another algorithm's, or when its network differs
+    (naming the settings that do).
     """
     from pathlib import Path
 
@@ -151,14 +158,18 @@ def initial_weights(init_from: str, algo: str, name: str,
     if path.is_dir():
         path = path / "model.pt"
     if not path.is_file():
-        raise FileNotFoundError(f"init_from={init_from!r}: no checkpoint there; expected a run "
-                                "directory holding model.pt, or the model.pt itself")
-    saved_spec, state = network_entry(load_checkpoint(path), name, algo)
+        raise InitFromError(f"init_from={init_from!r}: no checkpoint there; expected a run "
+                            "directory holding model.pt, or the model.pt itself")
+    try:
+        saved_spec, state = network_entry(load_checkpoint(path), name, algo)
+    except ValueError as error:  # unreadable, or another algorithm's agent
+        raise InitFromError(f"init_from={init_from!r}: {error}; expected a {algo} agent's run "
+                            "directory or model.pt") from None
     saved_spec, spec = _as_plain(saved_spec), _as_plain(spec)
     if saved_spec != spec:
         differences = sorted(key for key in set(saved_spec) | set(spec)
                              if saved_spec.get(key) != spec.get(key))
-        raise ValueError(
+        raise InitFromError(
             f"init_from={init_from!r}: its {name} network differs from the one this run builds "
             f"in {differences} (saved: {[saved_spec.get(k) for k in differences]}, this run: "
             f"{[spec.get(k) for k in differences]}); it needs the same observation and action "
