@@ -347,9 +347,10 @@ def test_a3c_solves_cartpole_with_two_workers():
     # 100 episodes: 194.70, the first 10 of them 204.66; the run's greedy policies of its
     # first 900k steps, which fall, scored -87 to -123.
     ("rlcourse/BipedalWalkerDiscrete-v0", None, 150),
-    # The hardcore course, started from the discrete walker's agent; 100 episodes: -14.98
-    # (the report's 24.47), these 10: 2.09. The agent it started from scored -67.15 over the 100.
-    ("rlcourse/BipedalWalkerHardcoreDiscrete-v0", None, -35),
+    # The hardcore course, started from the discrete walker's agent; 100 episodes: -4.75
+    # (the report's 24.47), these 10: -31.13. The agent it started from scores -67.15 over the
+    # 100 and -66.77 over these 10. Its defaults pin the run's one worker.
+    ("rlcourse/BipedalWalkerHardcoreDiscrete-v0", None, -45),
     # The Gaussian policy on the continuous walker; 100 episodes: 190.18, these 10: 177.44.
     ("BipedalWalker-v3", None, 100),
     # Pipes passed, not the return; 100 episodes: 169.03 (max 264), these 10: 167.2 (a random

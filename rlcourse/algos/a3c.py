@@ -186,14 +186,18 @@ _DISCRETE_WALKER_SETTINGS: dict = {**_LUNAR_LANDER_SETTINGS, "total_steps": 4_50
                                    "ent_coef": 0.01, "eval_interval": 100_000}
 # The hardcore course starts from the discrete walker's agent (init_from, a curriculum), which
 # walks the plain course but mostly falls on this one (-67.15 over the 100 hardcore test
-# episodes, max 88.32). notebooks/agents/a3c-BipedalWalkerHardcoreDiscrete-v0 (seed 0, 2
-# workers, 12M steps in 4,517 s): -14.98 over 100 test episodes, below the comparison report's
-# A3C at 24.47 (above its DDPG, -25.61). Evaluations of 30 episodes every 200k rose slowly from
-# -69 to -3 by 7.4M and 23 at 9.6M (the network kept), then scored -36 to 9. From scratch, with
-# one worker for 1.8M steps (1,767 s), the same settings never stopped falling (-90 to -123).
-_HARDCORE_WALKER_SETTINGS: dict = {**_DISCRETE_WALKER_SETTINGS, "total_steps": 12_000_000,
+# episodes, max 88.32). notebooks/agents/a3c-BipedalWalkerHardcoreDiscrete-v0 (seed 0, one
+# worker, 7M steps in 6,028 s on one core while DDPG trained on the other): -4.75 over 100 test
+# episodes, below the comparison report's A3C at 24.47 (above its DDPG, -25.61). A step of
+# 3e-4 annealed to 0, and evaluations of 50 episodes every 300k, which scored -64 to 3 up to
+# 5.7M and 11.0 at 6.0M (the network kept), then -12 to 2. Before it, two workers at a
+# constant 2e-4 for 12M steps (4,517 s) kept a network that tested -14.98. From scratch, with
+# one worker for 1.8M steps (1,767 s), the walker's settings never stopped falling (-90 to
+# -123).
+_HARDCORE_WALKER_SETTINGS: dict = {**_DISCRETE_WALKER_SETTINGS, "total_steps": 7_000_000,
+                                   "workers": 1, "learning_rate": 3e-4, "anneal_lr": True,
                                    "init_from": "notebooks/agents/a3c-BipedalWalkerDiscrete-v0",
-                                   "eval_interval": 200_000, "eval_episodes": 30}
+                                   "eval_interval": 300_000, "eval_episodes": 50}
 
 # Tuned defaults per environment, measured on a 2-core CPU; anything not listed keeps the default.
 DEFAULTS: dict[str, dict] = {
