@@ -9,7 +9,14 @@ import pytest
 from rlcourse.algos.a3c_ray import init_ray
 from rlcourse.cli import main
 from rlcourse.reproduce import comparison, racetrack
-from rlcourse.reproduce.retrain import RetrainError, plan, retrain, with_out
+from rlcourse.reproduce.retrain import (
+    RetrainError,
+    earlier_stages,
+    in_curriculum_order,
+    plan,
+    retrain,
+    with_out,
+)
 
 TINY = "rlcourse train ppo --env CartPole-v1 --total-steps 2000 --out /tmp/elsewhere --no-progress"
 
@@ -120,6 +127,55 @@ def test_ray_backend_retrains_as_a_ray_task(local_ray, tmp_path, capsys):
                            "rlcourse train a3c --env CartPole-v1 --workers 2 --out x")
     with pytest.raises(RetrainError, match="a3c-CartPole-v1 asks for 2 CPUs .* has 1"):
         retrain([too_big], backend="ray", progress=False)
+
+
+TINY_DQN = ("rlcourse train dqn --env CartPole-v1 --total-steps 600 --set learning_starts=200 "
+            "--set eval_interval=0 --out /tmp/elsewhere --no-progress")
+
+
+@pytest.mark.parametrize("backend", ["processes", "ray"])
+def test_a_curriculums_later_stage_is_retrained_from_the_new_earlier_stage(tmp_path, backend,
+                                                                          request):
+    if backend == "ray":
+        request.getfixturevalue("local_ray")  # one CPU: tasks run in the order submitted
+    agents = tmp_path / "agents"
+    # The shipped first stage's model.pt is a placeholder, so a second stage started before
+    # the first is retrained fails with an init_from error.
+    first = make_run_dir(agents / "dqn-CartPole-v1", TINY_DQN, "dqn")
+    second = make_run_dir(agents / "dqn-CartPole-v1-stage2",
+                          TINY_DQN.replace("--out", f"--set init_from={first} --out"), "dqn")
+    jobs = [plan(second), plan(first)]
+    assert jobs[0].starts_from == first.resolve() and jobs[1].starts_from is None
+    assert [job.name for job in in_curriculum_order(jobs)] == [first.name, second.name]
+
+    assert retrain([second, first], backend=backend, progress=False) == 0
+    for run_dir in (first, second):
+        config = json.loads((run_dir / "config.json").read_text())
+        assert config["config"]["total_steps"] == 600 and "train_wall_s" in config
+    assert json.loads((second / "config.json").read_text())["config"]["init_from"] == str(first)
+
+
+def test_table_1_retrains_a_curriculums_earlier_stages_first(tmp_path, monkeypatch):
+    agents = tmp_path / "agents"
+    monkeypatch.setattr(comparison, "AGENTS_DIR", agents)
+    stage1 = make_run_dir(agents / "dqn-FlappyBirdPixels-v0-stage1", TINY_DQN, "dqn")
+    make_run_dir(agents / "dqn-FlappyBirdPixels-v0",
+                 TINY_DQN.replace("--out", f"--set init_from={stage1}/model.pt --out"), "dqn")
+    assert earlier_stages(agents / "dqn-FlappyBirdPixels-v0") == [stage1.resolve()]
+    names = [path.name for path in comparison.agent_dirs()]
+    assert names[:3] == [stage1.name, "dqn-FlappyBirdPixels-v0", "dqn-LunarLander-v3"]
+    assert len(names) == len(set(names)) == 1 + sum(map(len, comparison.ENVIRONMENTS.values()))
+
+
+def test_runs_that_start_from_one_another_in_a_cycle_are_refused(tmp_path, capsys):
+    a, b = tmp_path / "a", tmp_path / "b"
+    make_run_dir(a, TINY_DQN.replace("--out", f"--set init_from={b} --out"), "dqn")
+    make_run_dir(b, TINY_DQN.replace("--out", f"--set init_from={a}/model.pt --out"), "dqn")
+    with pytest.raises(RetrainError, match="start from one another in a cycle.*: a, b"):
+        retrain([a, b], dry_run=True)
+    own = tmp_path / "own"  # a run that continues its own agent is not a cycle
+    make_run_dir(own, TINY_DQN.replace("--out", f"--set init_from={own} --out"), "dqn")
+    assert retrain([own], dry_run=True) == 0 and "init_from=" in capsys.readouterr().out
 
 
 def test_cli_train_retrains_then_builds_the_table(tmp_path, monkeypatch, capsys):

@@ -86,8 +86,19 @@ def shipped_run(algo: str, task: str) -> Path:
 
 
 def agent_dirs() -> list[Path]:
-    """Every run directory the table reads, shipped or not (``--train`` retrains these)."""
-    return [shipped_run(algo, task) for algo, row in ENVIRONMENTS.items() for task in row]
+    """Every run directory the table reads, shipped or not, each after the run directories its
+    training started from (a curriculum's earlier stages, e.g. the pixel DQN's first stage),
+    which are not cells of the table: ``--train`` retrains these, earlier stages first."""
+    from rlcourse.reproduce.retrain import earlier_stages
+
+    dirs: list[Path] = []
+    for algo, row in ENVIRONMENTS.items():
+        for task in row:
+            run_dir = shipped_run(algo, task)
+            for path in [*earlier_stages(run_dir), run_dir]:
+                if path.resolve() not in {d.resolve() for d in dirs}:
+                    dirs.append(path)
+    return dirs
 
 
 def load_agent(algo: str, task: str) -> Any:

@@ -5,7 +5,9 @@
 its ``--out`` pointed at a fresh folder, and only when the training succeeds swaps the new run
 directory in for the old one. A failed or interrupted training therefore leaves the shipped
 agent as it was. The trainings run one after another here (``backend="processes"``) or as Ray
-tasks (``backend="ray"``), each asking for as many CPUs as the command's ``--workers``. A run
+tasks (``backend="ray"``), each asking for as many CPUs as the command's ``--workers``. A
+training that starts from another one's run directory (``--set init_from=DIR``: a later stage of
+a curriculum) waits until that one is retrained and installed, on either backend. A run
 recorded in quick mode (``config.json``'s ``quick``) is retrained in quick mode, any other in
 full mode, whatever ``RLCOURSE_QUICK`` says in the calling shell.
 
@@ -32,6 +34,8 @@ from typing import Any, TextIO
 from rlcourse.quick import QUICK_ENV_VAR
 
 STDERR_TAIL_LINES = 20
+REPOSITORY = Path(__file__).resolve().parents[2]
+"""Where a relative ``init_from`` not found from the current folder is read from."""
 
 
 class RetrainError(Exception):
@@ -59,6 +63,24 @@ class Retrain:
         assert self.argv is not None
         prefix = f"{QUICK_ENV_VAR}=1 " if self.quick else ""
         return prefix + shlex.join(self.argv)
+
+    @property
+    def starts_from(self) -> Path | None:
+        """The run directory this training starts from (its ``--set init_from=...``), resolved
+        as ``rlcourse.algos.base.initial_weights`` resolves it; None for a fresh start."""
+        assert self.argv is not None
+        init_from = None
+        for i, arg in enumerate(self.argv[:-1]):
+            if arg == "--set" and self.argv[i + 1].startswith("init_from="):
+                init_from = self.argv[i + 1].split("=", 1)[1]
+        if not init_from:
+            return None
+        path = Path(init_from)
+        if not path.exists() and not path.is_absolute():
+            path = REPOSITORY / init_from
+        if path.name == "model.pt":
+            path = path.parent
+        return path.resolve()
 
     @property
     def cpus(self) -> int:
@@ -226,7 +248,61 @@ def failure_message(job: Retrain, outcome: Outcome) -> str:
             f"  its stderr ended with:\n{body}")
 
 
+def earlier_stages(run_dir: str | os.PathLike) -> list[Path]:
+    """The run directories ``run_dir``'s training started from, earliest first: its recorded
+    command's ``init_from``, that run's ``init_from``, and so on, as long as each is a run
+    directory with a ``config.json`` (a curriculum's earlier stages; empty for a fresh start)."""
+    stages: list[Path] = []
+    current = Path(run_dir).resolve()
+    while True:
+        try:
+            job = plan(current)
+        except RetrainError:
+            break
+        start = job.starts_from if job.argv is not None else None
+        if start is None or start == current or start in stages or not (
+                start / "config.json").is_file():
+            break
+        stages.insert(0, start)
+        current = start
+    return stages
+
+
+def prerequisites(jobs: Sequence[Retrain]) -> dict[Path, Path]:
+    """For each job that starts from another job's run directory (a curriculum's later stage,
+    ``--set init_from=DIR``), that directory, keyed by the job's own run directory; such a job
+    must wait until the earlier stage is retrained and installed."""
+    run_dirs = {job.run_dir.resolve() for job in jobs}
+    needs = {}
+    for job in jobs:
+        start = job.starts_from
+        if start is not None and start in run_dirs and start != job.run_dir.resolve():
+            needs[job.run_dir.resolve()] = start
+    return needs
+
+
+def in_curriculum_order(jobs: Sequence[Retrain]) -> list[Retrain]:
+    """``jobs`` reordered so that each comes after the job whose run directory it starts from,
+    otherwise in the order given. Raises ``RetrainError`` for a cycle."""
+    needs = prerequisites(jobs)
+    ordered: list[Retrain] = []
+    placed: set[Path] = set()
+    waiting = list(jobs)
+    while waiting:
+        ready = [job for job in waiting if needs.get(job.run_dir.resolve(), None) in
+                 placed | {None}]
+        if not ready:
+            raise RetrainError("these runs start from one another in a cycle (init_from): "
+                               + ", ".join(job.name for job in waiting))
+        ordered.append(ready[0])
+        placed.add(ready[0].run_dir.resolve())
+        waiting.remove(ready[0])
+    return ordered
+
+
 def _run_processes(jobs: list[Retrain], bar: Any) -> Iterable[tuple[Retrain, Outcome]]:
+    # The caller installs each new run directory before asking for the next one, so a later
+    # stage of a curriculum starts from the retrained earlier stage.
     for job in jobs:
         bar.set_postfix_str(job.name)
         yield job, train_in_temp_dir(job.argv or (), job.quick)
@@ -255,9 +331,18 @@ def _run_ray(jobs: list[Retrain], bar: Any,
                 f"{too_big[0].name} asks for {too_big[0].cpus} CPUs (its --workers) but the Ray "
                 f"cluster has {available}; join a larger cluster with --address")
         task = ray.remote(train_in_temp_dir)
-        pending = {task.options(num_cpus=job.cpus).remote(list(job.argv or ()), job.quick): job
-                   for job in jobs}
-        while pending:
+        needs = prerequisites(jobs)
+        waiting = list(jobs)
+        pending: dict[Any, Retrain] = {}
+        unfinished = {job.run_dir.resolve() for job in jobs}
+        while waiting or pending:
+            # A later stage of a curriculum is submitted once its earlier stage is installed
+            # (the caller installs each outcome before this generator resumes).
+            for job in [j for j in waiting if needs.get(j.run_dir.resolve()) not in unfinished]:
+                waiting.remove(job)
+                reference = task.options(num_cpus=job.cpus).remote(list(job.argv or ()),
+                                                                    job.quick)
+                pending[reference] = job
             finished, _ = ray.wait(list(pending), num_returns=1)
             for reference in finished:
                 job = pending.pop(reference)
@@ -266,6 +351,7 @@ def _run_ray(jobs: list[Retrain], bar: Any,
                 except Exception as error:  # noqa: BLE001  (Ray wraps the task's error)
                     outcome = Outcome(-1, "", f"the Ray task failed: {error}", 0.0)
                 yield job, outcome
+                unfinished.discard(job.run_dir.resolve())
     finally:
         if started_here:
             ray.shutdown()
@@ -277,7 +363,9 @@ def retrain(run_dirs: Iterable[str | os.PathLike], backend: str = "processes",
     """Retrain every run directory in ``run_dirs`` with its recorded command.
 
     Run directories without a recorded command are reported and skipped. With ``dry_run``, only
-    prints each command (``--out`` set to its run directory). Returns the number of trainings
+    prints each command (``--out`` set to its run directory). A run that starts from another's
+    run directory (``init_from``) is trained after it, from the new agent, or from the shipped
+    one if that retraining failed. Returns the number of trainings
     that failed; each failure is reported on ``err`` with the agent, its exit code and the tail
     of its stderr, and leaves that run directory untouched.
     """
@@ -293,7 +381,7 @@ def retrain(run_dirs: Iterable[str | os.PathLike], backend: str = "processes",
     for job in jobs:
         if job.argv is None:  # a comment, so that a dry run's output is still a shell script
             print(f"# skipping {job.name}: {job.skip_reason}", file=out if dry_run else err)
-    jobs = [job for job in jobs if job.argv is not None]
+    jobs = in_curriculum_order([job for job in jobs if job.argv is not None])
     if dry_run:
         for job in jobs:
             print(job.command, file=out)
