@@ -32,7 +32,8 @@ from rlcourse.pixels import (
     make_flappy_bird_pixels,
     preprocess_frame,
 )
-from rlcourse.reproduce import agent_dir
+from rlcourse.reproduce import agent_dir, comparison
+from rlcourse.reproduce.retrain import earlier_stages
 from rlcourse.training import linear_schedule, soft_update
 
 AGENTS = Path(__file__).resolve().parents[1] / "notebooks" / "agents"
@@ -343,7 +344,9 @@ def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
 
 @pytest.mark.parametrize("name, episodes, least_mean_pipes", [
     ("dqn-FlappyBirdVector-v0", 10, 50.0),  # 100 episodes in notebooks/03_dqn.ipynb
-    ("dqn-FlappyBirdPixels-v0", 2, 1.0),  # a random policy passes none
+    # The second stage flies test episode 0 to the 10,000-frame cap (264 pipes); the first
+    # stage, which it started from, crashes there after 12.
+    ("dqn-FlappyBirdPixels-v0", 1, 200.0),
 ])
 def test_shipped_flappy_bird_agents_pass_pipes(name, episodes, least_mean_pipes, capsys):
     run_dir = AGENTS / name
@@ -357,6 +360,21 @@ def test_shipped_flappy_bird_agents_pass_pipes(name, episodes, least_mean_pipes,
                  "--info", "score", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["score"]["mean"] >= least_mean_pipes, summary
+
+
+def test_the_pixel_agent_is_a_second_stage_from_the_shipped_first():
+    final_dir = AGENTS / "dqn-FlappyBirdPixels-v0"
+    first_dir = AGENTS / "dqn-FlappyBirdPixels-v0-stage1"
+    final = json.loads((final_dir / "config.json").read_text())
+    first = json.loads((first_dir / "config.json").read_text())
+    # The first stage is what the defaults make; the second names it as its start, so that
+    # `reproduce comparison-table-1 --train` retrains the first stage before the second.
+    assert first["config"] == {**first["config"], **DEFAULTS["rlcourse/FlappyBirdPixels-v0"]}
+    assert first["config"].get("init_from", "") == ""
+    assert final["config"]["init_from"] == "notebooks/agents/dqn-FlappyBirdPixels-v0-stage1"
+    assert f"--set init_from={final['config']['init_from']}" in final["command"]
+    assert earlier_stages(final_dir) == [first_dir.resolve()]
+    assert first_dir in comparison.agent_dirs()
 
 
 @pytest.mark.parametrize(("env_id", "at_least"), [

@@ -191,7 +191,9 @@ _DISCRETE_WALKER_SETTINGS: dict = {**_LUNAR_LANDER_SETTINGS, "total_steps": 4_50
 # episodes, below the comparison report's A3C at 24.47 (above its DDPG, -25.61). A step of
 # 3e-4 annealed to 0, and evaluations of 50 episodes every 300k, which scored -64 to 3 up to
 # 5.7M and 11.0 at 6.0M (the network kept), then -12 to 2. Before it, two workers at a
-# constant 2e-4 for 12M steps (4,517 s) kept a network that tested -14.98. From scratch, with
+# constant 2e-4 for 12M steps (4,517 s) kept a network that tested -14.98. A second stage from
+# the shipped agent (init_from it, a step of 1.5e-4 annealed over 6M steps, otherwise the same)
+# was stopped at 2.2M steps: no evaluation after its first (300k) beat it. From scratch, with
 # one worker for 1.8M steps (1,767 s), the walker's settings never stopped falling (-90 to
 # -123).
 _HARDCORE_WALKER_SETTINGS: dict = {**_DISCRETE_WALKER_SETTINGS, "total_steps": 7_000_000,

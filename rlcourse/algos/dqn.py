@@ -231,9 +231,17 @@ DEFAULTS: dict[str, dict] = {
                                      "exploration_final_eps": 0.0, "hidden_sizes": [128, 128],
                                      "double": True, "n_step": 3, "anneal_lr": True,
                                      "eval_interval": 25_000, "eval_episodes": 20},
-    # Seed 0 (notebooks/agents/dqn-FlappyBirdPixels-v0): 300k steps in 113 minutes on one
-    # core of a 2-core CPU that was doing other work too, its 10 greedy evaluations included;
-    # the best of them came at 120k steps. 50k frames of replay take 350 MB.
+    # The first stage of the shipped pixel agent. Seed 0 (notebooks/agents/
+    # dqn-FlappyBirdPixels-v0-stage1): 300k steps in 113 minutes on one core of a 2-core CPU
+    # that was doing other work too, its 10 greedy evaluations included; the best of them came
+    # at 120k steps, and it passes 60.75 pipes over 100 test episodes. 50k frames of replay
+    # take 350 MB. The second stage (notebooks/agents/dqn-FlappyBirdPixels-v0) starts from it:
+    # --set init_from=notebooks/agents/dqn-FlappyBirdPixels-v0-stage1 --total-steps 100000
+    # --set learning_rate=1e-4 --set buffer_size=100000 --set exploration_initial_eps=0.01
+    # --set eval_interval=20000 --set eval_episodes=10 (its config.json records the command;
+    # 56 minutes beside another training): 156.13 pipes over the 100 test episodes, above the
+    # comparison report's 109.54. With a step of 5e-5 (stopped at 66k steps) its evaluations
+    # peaked higher, at 40k (892 against 720), but that run did not finish.
     "rlcourse/FlappyBirdPixels-v0": {"total_steps": 300_000, "num_envs": 1,
                                      "learning_rate": 2.5e-4, "batch_size": 32,
                                      "buffer_size": 50_000, "learning_starts": 5_000,
