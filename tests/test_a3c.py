@@ -183,7 +183,9 @@ def test_the_kept_network_is_the_one_its_evaluation_played():
     result = train(config, progress=False,
                    on_best=lambda steps, checkpoint: kept.append((steps, checkpoint)))
     scores = {e["steps"]: e["mean"] for e in result.evaluations}
-    assert len(kept) >= 3
+    # How many evaluations set a new best varies with the workers' timing; two or more means
+    # at least one network was kept while the workers were writing into the shared one.
+    assert len(kept) >= 2
     for steps, checkpoint in kept:
         act = a3c.act_fn_from_checkpoint(checkpoint, config.env_id)
         replayed = evaluate(act, config.env_id, config.eval_episodes, config.eval_seed)
