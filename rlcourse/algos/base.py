@@ -19,6 +19,7 @@ Every checkpoint has one shape, plain data and tensors only (``weights_only``-sa
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
@@ -134,6 +135,17 @@ class InitFromError(ValueError):
     what is wrong and what is accepted. Raised before any training, so nothing is lost."""
 
 
+def init_from_checkpoint_path(init_from: str) -> Path:
+    """The ``model.pt`` that ``init_from`` (a run directory or its ``model.pt``) names; a
+    relative path not found from the current folder is read from the repository's root."""
+    path = Path(init_from)
+    if not path.exists() and not path.is_absolute():
+        # The shipped agents' commands name notebooks/agents/...: relative to the repository,
+        # so that a retraining started from elsewhere (a Ray task's folder) finds them too.
+        path = Path(__file__).resolve().parents[2] / init_from
+    return path if path.name == "model.pt" and not path.is_dir() else path / "model.pt"
+
+
 def initial_weights(init_from: str, algo: str, name: str,
                     spec: dict[str, Any]) -> dict[str, Any]:
     """The state dict a run starts from instead of a random initialisation: network ``name``
@@ -146,17 +158,9 @@ def initial_weights(init_from: str, algo: str, name: str,
     checkpoint at ``init_from``, when it is another algorithm's, or when its network differs
     (naming the settings that do).
     """
-    from pathlib import Path
-
     from rlcourse.checkpoints import load_checkpoint
 
-    path = Path(init_from)
-    if not path.exists() and not path.is_absolute():
-        # The shipped agents' commands name notebooks/agents/...: relative to the repository,
-        # so that a retraining started from elsewhere (a Ray task's folder) finds them too.
-        path = Path(__file__).resolve().parents[2] / init_from
-    if path.is_dir():
-        path = path / "model.pt"
+    path = init_from_checkpoint_path(init_from)
     if not path.is_file():
         raise InitFromError(f"init_from={init_from!r}: no checkpoint there; expected a run "
                             "directory holding model.pt, or the model.pt itself")

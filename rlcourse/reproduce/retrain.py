@@ -34,8 +34,6 @@ from typing import Any, TextIO
 from rlcourse.quick import QUICK_ENV_VAR
 
 STDERR_TAIL_LINES = 20
-REPOSITORY = Path(__file__).resolve().parents[2]
-"""Where a relative ``init_from`` not found from the current folder is read from."""
 
 
 class RetrainError(Exception):
@@ -68,28 +66,17 @@ class Retrain:
     def starts_from(self) -> Path | None:
         """The run directory this training starts from (its ``--set init_from=...``), resolved
         as ``rlcourse.algos.base.initial_weights`` resolves it; None for a fresh start."""
+        from rlcourse.algos.base import init_from_checkpoint_path
+
         assert self.argv is not None
-        init_from = None
-        for i, arg in enumerate(self.argv[:-1]):
-            if arg == "--set" and self.argv[i + 1].startswith("init_from="):
-                init_from = self.argv[i + 1].split("=", 1)[1]
-        if not init_from:
-            return None
-        path = Path(init_from)
-        if not path.exists() and not path.is_absolute():
-            path = REPOSITORY / init_from
-        if path.name == "model.pt":
-            path = path.parent
-        return path.resolve()
+        init_from = set_value(self.argv, "init_from")
+        return init_from_checkpoint_path(init_from).parent.resolve() if init_from else None
 
     @property
     def cpus(self) -> int:
         """CPUs the training uses: its ``--workers`` (``--set workers=N``), else 1."""
         assert self.argv is not None
-        workers = option_value(self.argv, "--workers")
-        for i, arg in enumerate(self.argv[:-1]):
-            if arg == "--set" and self.argv[i + 1].startswith("workers="):
-                workers = self.argv[i + 1].split("=", 1)[1]
+        workers = set_value(self.argv, "workers") or option_value(self.argv, "--workers")
         try:
             return max(int(workers), 1) if workers is not None else 1
         except ValueError:
@@ -115,6 +102,15 @@ def option_value(argv: Sequence[str], option: str) -> str | None:
             value = argv[i + 1]
         elif arg.startswith(option + "="):
             value = arg.split("=", 1)[1]
+    return value
+
+
+def set_value(argv: Sequence[str], key: str) -> str | None:
+    """The last value given to setting ``key`` with ``--set key=V`` in ``argv``, or None."""
+    value = None
+    for i, arg in enumerate(argv[:-1]):
+        if arg == "--set" and argv[i + 1].startswith(f"{key}="):
+            value = argv[i + 1].split("=", 1)[1]
     return value
 
 
