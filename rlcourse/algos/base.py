@@ -143,7 +143,7 @@ def init_from_checkpoint_path(init_from: str) -> Path:
         # The shipped agents' commands name notebooks/agents/...: relative to the repository,
         # so that a retraining started from elsewhere (a Ray task's folder) finds them too.
         path = Path(__file__).resolve().parents[2] / init_from
-    return path if path.name == "model.pt" and not path.is_dir() else path / "model.pt"
+    return path / "model.pt" if path.is_dir() else path
 
 
 def initial_weights(init_from: str, algo: str, name: str,

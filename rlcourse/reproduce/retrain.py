@@ -70,7 +70,10 @@ class Retrain:
 
         assert self.argv is not None
         init_from = set_value(self.argv, "init_from")
-        return init_from_checkpoint_path(init_from).parent.resolve() if init_from else None
+        if not init_from:
+            return None
+        path = init_from_checkpoint_path(init_from)
+        return (path.parent if path.name == "model.pt" else path).resolve()
 
     @property
     def cpus(self) -> int:
