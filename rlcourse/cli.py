@@ -104,6 +104,7 @@ def _train_into(run: RunDirectory, algorithm: Any, config: Any, args: argparse.N
     hooks: dict[str, Any] = {"callback": callback}
     if getattr(config, "eval_interval", 0):
         hooks["on_best"] = run.save_best
+        hooks["on_evaluation"] = run.save_evaluations
     try:
         with stop:
             result = algorithm.train()(config, progress=None if args.progress else False,

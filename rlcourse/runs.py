@@ -178,6 +178,12 @@ class RunDirectory:
         write_json(self.path / "config.json", self.config)
         save_checkpoint(self.path / "model.pt", checkpoint)
 
+    def save_evaluations(self, evaluations: list[dict[str, float]]) -> None:
+        """Record the evaluations so far in ``config.json`` as each one ends, so a run that is
+        killed, not stopped, still says what its evaluations scored."""
+        self.config["evaluations"] = list(evaluations)
+        write_json(self.path / "config.json", self.config)
+
     def episode_writer(self, every_s: float = 60.0,
                        clock: Callable[[], float] = time.monotonic
                        ) -> Callable[[int, EpisodeLog], bool]:

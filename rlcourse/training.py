@@ -191,6 +191,8 @@ class KeepBest:
         evaluate: plays the evaluation episodes and returns their ``EvaluationResult``.
         state: returns the current networks' ``state_dict``s (copied when kept).
         on_best: called with ``(steps, state)`` at every new best (the CLI saves it).
+        on_evaluation: called after every evaluation with ``evaluations``, the list of all
+            so far (the CLI stores it, so a run that is killed keeps its history).
         stop_return: ``should_stop`` turns True once an evaluation's mean reaches this (the
             task's best possible score, say: 500 on CartPole). Since the earliest of tied
             evaluations is kept anyway, stopping there returns the same network, sooner.
@@ -199,10 +201,12 @@ class KeepBest:
     def __init__(self, interval: int, total_steps: int, evaluate: Callable[[], Any],
                  state: Callable[[], dict[str, Any]],
                  on_best: Callable[[int, dict[str, Any]], None] | None = None,
-                 stop_return: float = math.inf) -> None:
+                 stop_return: float = math.inf,
+                 on_evaluation: Callable[[list[dict[str, float]]], None] | None = None
+                 ) -> None:
         self.interval, self.total_steps = interval, total_steps
         self.evaluate, self.state, self.on_best = evaluate, state, on_best
-        self.stop_return = stop_return
+        self.stop_return, self.on_evaluation = stop_return, on_evaluation
         self.next_evaluation = interval or None
         self.evaluations: list[dict[str, float]] = []
         self.best_mean: float | None = None
@@ -240,6 +244,8 @@ class KeepBest:
             self.best_state = copy.deepcopy(self.state())
             if self.on_best is not None:
                 self.on_best(steps, self.best_state)
+        if self.on_evaluation is not None:
+            self.on_evaluation(list(self.evaluations))
 
 
 # --- the log of updates ------------------------------------------------------------------------

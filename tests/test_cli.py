@@ -273,6 +273,52 @@ def test_ctrl_c_stops_a_training_whose_run_directory_is_then_complete(tmp_path, 
     assert main(["evaluate", str(out), "--episodes", "2", "--json"]) == 0
 
 
+def test_every_trainer_that_evaluates_reports_each_evaluation():
+    import dataclasses
+    import inspect
+
+    from rlcourse.algos.registry import ALGORITHMS
+
+    for name, algorithm in ALGORITHMS.items():
+        fields = {field.name for field in dataclasses.fields(algorithm.config_type())}
+        hooks = inspect.signature(algorithm.train()).parameters
+        assert ("eval_interval" in fields) == ("on_evaluation" in hooks) == (
+            "on_best" in hooks), name
+
+
+@pytest.mark.parametrize("argv", [
+    ["dqn", "--env", "CartPole-v1", "--set", "learning_starts=100", "--set", "hidden_sizes=16"],
+    ["a2c", "--env", "CartPole-v1", "--set", "hidden_sizes=16"],
+    ["ddpg", "--env", "Pendulum-v1", "--set", "learning_starts=100",
+     "--set", "actor_hidden_sizes=16", "--set", "critic_hidden_sizes=16"],
+], ids=["dqn", "a2c", "ddpg"])
+def test_a_run_that_dies_keeps_its_evaluations_in_config_json(tmp_path, monkeypatch, argv):
+    """A run killed mid-way (here the trainer's callback raises after the second evaluation)
+    never reaches ``finish``; its config.json says what every evaluation so far scored."""
+    from rlcourse.runs import RunDirectory
+
+    out = tmp_path / "died"
+
+    def episode_writer(self, every_s=60.0):
+        def die_after_two_evaluations(steps, log):
+            if len(json.loads((out / "config.json").read_text()).get("evaluations", [])) >= 2:
+                raise RuntimeError("the machine went away")
+            return False
+        return die_after_two_evaluations
+
+    monkeypatch.setattr(RunDirectory, "episode_writer", episode_writer)
+    with pytest.raises(RuntimeError, match="the machine went away"):
+        main(["train", *argv, "--seed", "0", "--total-steps", "100000", "--out", str(out),
+              "--set", "eval_interval=400", "--set", "eval_episodes=2", "--no-progress"])
+    config = json.loads((out / "config.json").read_text())
+    evaluations = config["evaluations"]
+    assert "train_wall_s" not in config  # the run never finished
+    assert len(evaluations) == 2 and all(set(e) == {"steps", "mean", "std"} for e in evaluations)
+    assert 400 <= evaluations[0]["steps"] < evaluations[1]["steps"] < 100_000
+    best = max(evaluations, key=lambda e: e["mean"])  # the earliest of ties
+    assert config["selected_step"] == best["steps"] and (out / "model.pt").is_file()
+
+
 def test_a_training_that_ignores_sigint_keeps_ignoring_it(tmp_path):
     import signal
 

@@ -78,14 +78,18 @@ def test_keep_best_evaluates_on_schedule_and_keeps_the_earliest_best():
         mean: float
         std: float = 0.0
 
-    saved = []
+    saved, histories = [], []
     keep = KeepBest(100, 400, evaluate=lambda: Score(next(scores)), state=lambda: state,
-                    on_best=lambda steps, kept: saved.append((steps, kept["w"].item())))
+                    on_best=lambda steps, kept: saved.append((steps, kept["w"].item())),
+                    on_evaluation=histories.append)
     for steps in range(0, 401, 10):
         state["w"] += 1
         keep.maybe_evaluate(steps)
     best = keep.finish(400)
     assert [e["steps"] for e in keep.evaluations] == [100, 200, 300, 400]
+    # Every evaluation reports the history so far, each time a copy of its own.
+    assert [[e["mean"] for e in history] for history in histories] == [
+        [1.0], [1.0, 3.0], [1.0, 3.0, 3.0], [1.0, 3.0, 3.0, 2.0]]
     assert keep.best_step == 200 and best["w"].item() == saved[-1][1]  # a copy, not a view
     assert [s for s, _ in saved] == [100, 200]
     assert KeepBest(0, 10, evaluate=None, state=None).finish(10) is None

@@ -331,7 +331,9 @@ def keep_best_actor_critic(model: ActorCritic, spec: ActorCriticSpec, config: An
                            observation_space: gym.Space, action_space: gym.Space,
                            normalizer: RunningMeanStd | None,
                            on_best: Callable[[int, dict], None] | None,
-                           algo: str) -> tuple[KeepBest, Callable[[], RunningMeanStd | None]]:
+                           algo: str,
+                           on_evaluation: Callable[[list[dict]], None] | None = None,
+                           ) -> tuple[KeepBest, Callable[[], RunningMeanStd | None]]:
     """Keep-best greedy evaluation of an actor-critic (A2C's and PPO's).
 
     Returns the ``KeepBest`` and a function giving the observation statistics the kept network
@@ -352,7 +354,7 @@ def keep_best_actor_critic(model: ActorCritic, spec: ActorCriticSpec, config: An
         on_best=None if on_best is None else (
             lambda steps, kept: on_best(steps, a2c_checkpoint(spec, kept, config, steps,
                                                               kept_normalizer[0], algo))),
-        stop_return=config.stop_return)
+        stop_return=config.stop_return, on_evaluation=on_evaluation)
     return keep_best, lambda: kept_normalizer[0]
 
 
@@ -380,7 +382,8 @@ def actor_critic_act_fn(model: ActorCritic, observation_space: gym.Space,
 def train(config: A2CConfig, progress: bool | None = None,
           callback: Callable[[int, EpisodeLog], bool] | None = None,
           on_best: Callable[[int, dict], None] | None = None,
-          update_fn: UpdateFn | None = None) -> TrainResult:
+          update_fn: UpdateFn | None = None,
+          on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
     """Train an actor-critic with A2C.
 
     Args:
@@ -389,6 +392,8 @@ def train(config: A2CConfig, progress: bool | None = None,
         callback: called after every update with ``(steps, log)``; return True to stop.
         on_best: called with ``(steps, checkpoint)`` at every new best evaluation.
         update_fn: replaces ``a2c_update`` (a student's update step); see ``UpdateFn``.
+        on_evaluation: called after every evaluation with the list of all so far
+            (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
     """
     config.validate()
     update = update_fn or a2c_update
@@ -403,7 +408,8 @@ def train(config: A2CConfig, progress: bool | None = None,
         normalizer = (RunningMeanStd((spec.policy.obs_dim,))
                       if config.normalize_observations else None)
         keep_best, kept_normalizer = keep_best_actor_critic(
-            model, spec, config, observation_space, action_space, normalizer, on_best, "a2c")
+            model, spec, config, observation_space, action_space, normalizer, on_best, "a2c",
+            on_evaluation)
         updates = UpdateLog()
 
         bar = progress_bar(config.total_steps, f"a2c {config.env_id}", progress)

@@ -445,7 +445,8 @@ def train(config: A3CConfig, progress: bool | None = None,
           callback: Callable[[int, EpisodeLog], bool] | None = None,
           on_best: Callable[[int, dict], None] | None = None,
           update_fn: UpdateFn | None = None,
-          optimizer_fn: OptimizerFn | None = None) -> TrainResult:
+          optimizer_fn: OptimizerFn | None = None,
+          on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
     """Train an actor-critic with ``config.worker_count`` asynchronous workers.
 
     Args:
@@ -458,6 +459,8 @@ def train(config: A3CConfig, progress: bool | None = None,
         optimizer_fn: ``optimizer = optimizer_fn(global_model, config)`` replaces
             ``make_shared_optimizer`` (a student's shared optimiser); its statistics must be in
             shared memory before the workers fork.
+        on_evaluation: called after every evaluation with the list of all so far
+            (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
 
     Raises:
         WorkerError: a worker raised (its traceback is in the message) or was killed.
@@ -479,7 +482,7 @@ def train(config: A3CConfig, progress: bool | None = None,
         from rlcourse.algos.a3c_ray import train_on_ray
 
         return train_on_ray(config, spec, observation_space, action_space, progress, callback,
-                            on_best, update_fn, optimizer_fn, initial_state)
+                            on_best, update_fn, optimizer_fn, initial_state, on_evaluation)
     global_model = ActorCritic(spec)
     if initial_state is not None:
         global_model.load_state_dict(initial_state)
@@ -504,7 +507,7 @@ def train(config: A3CConfig, progress: bool | None = None,
         on_best=None if on_best is None else (
             lambda steps, kept: on_best(steps, a2c_checkpoint(spec, kept, config, steps, None,
                                                               "a3c"))),
-        stop_return=config.stop_return)
+        stop_return=config.stop_return, on_evaluation=on_evaluation)
     log, updates = EpisodeLog(), UpdateLog(every=10 * config.worker_count)
     start = time.perf_counter()
     interrupted = False

@@ -191,7 +191,8 @@ def train_on_ray(config: A3CConfig, spec: ActorCriticSpec, observation_space: An
                  on_best: Callable[[int, dict], None] | None = None,
                  update_fn: UpdateFn | None = None,
                  optimizer_fn: OptimizerFn | None = None,
-                 initial_state: dict | None = None) -> TrainResult:
+                 initial_state: dict | None = None,
+                 on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
     """``rlcourse.algos.a3c.train`` with ``backend="ray"`` (see the module docstring);
     ``initial_state``: the weights the server's network starts from (``config.init_from``)."""
     ray = _require_ray()
@@ -215,7 +216,7 @@ def train_on_ray(config: A3CConfig, spec: ActorCriticSpec, observation_space: An
         on_best=None if on_best is None else (
             lambda steps, kept: on_best(steps, a2c_checkpoint(spec, kept, config, steps, None,
                                                               "a3c"))),
-        stop_return=config.stop_return)
+        stop_return=config.stop_return, on_evaluation=on_evaluation)
     log, updates = EpisodeLog(), UpdateLog(every=10 * config.worker_count)
     start = time.perf_counter()
     interrupted, steps = False, 0

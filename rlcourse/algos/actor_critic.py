@@ -291,7 +291,8 @@ def _checkpoint(spec: PolicySpec, state: dict, config: ActorCriticConfig,
 
 def train(config: ActorCriticConfig, progress: bool | None = None,
           callback: Callable[[int, EpisodeLog], bool] | None = None,
-          on_best: Callable[[int, dict], None] | None = None) -> TrainResult:
+          on_best: Callable[[int, dict], None] | None = None,
+          on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
     """Train an actor-critic whose score is ``config.psi``.
 
     Args:
@@ -299,6 +300,8 @@ def train(config: ActorCriticConfig, progress: bool | None = None,
         progress: show a progress bar (None: only in notebooks and terminals).
         callback: called after every batch with ``(steps, log)``; return True to stop early.
         on_best: called with ``(steps, checkpoint)`` at every new best evaluation.
+        on_evaluation: called after every evaluation with the list of all so far
+            (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
     """
     config.validate()
     with torch_threads(config.torch_threads):
@@ -329,7 +332,8 @@ def train(config: ActorCriticConfig, progress: bool | None = None,
             evaluate=lambda: _greedy_evaluation(policy, config, observation_space, action_space),
             state=policy.state_dict,
             on_best=None if on_best is None else (
-                lambda steps, state: on_best(steps, _checkpoint(spec, state, config, steps))))
+                lambda steps, state: on_best(steps, _checkpoint(spec, state, config, steps))),
+            on_evaluation=on_evaluation)
         updates = UpdateLog()
         bar = progress_bar(config.total_steps, f"actor-critic ({config.psi}) {config.env_id}",
                            progress)

@@ -6,8 +6,8 @@ An algorithm module (``rlcourse/algos/NAME.py``) provides:
 * ``DEFAULTS``: tuned settings per environment id (anything not listed keeps the default);
 * ``ACTION_SPACES``: the kinds of action space it can act in (``"discrete"``, ``"box"``);
 * ``train(config, progress=None, **hooks) -> result``, where ``result`` satisfies
-  ``TrainResult`` (below) and the hooks include ``on_best(steps, checkpoint)`` for algorithms
-  that keep their best network;
+  ``TrainResult`` (below) and the hooks include ``on_best(steps, checkpoint)`` and
+  ``on_evaluation(evaluations)`` for algorithms that keep their best network;
 * ``act_fn_from_checkpoint(checkpoint, env_id, deterministic) -> act_fn``.
 
 Every checkpoint has one shape, plain data and tensors only (``weights_only``-safe)::

@@ -404,7 +404,8 @@ def deterministic_evaluation(actor: DeterministicActor, config: DDPGConfig) -> E
 def train(config: DDPGConfig, progress: bool | None = None,
           callback: Callable[[int, EpisodeLog], bool] | None = None,
           on_best: Callable[[int, dict], None] | None = None,
-          update_fn: UpdateFn | None = None, algo: str = "ddpg") -> TrainResult:
+          update_fn: UpdateFn | None = None, algo: str = "ddpg",
+          on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
     """Train a deterministic actor with DDPG (TD3 with its switches on: ``rlcourse.algos.td3``).
 
     Args:
@@ -414,6 +415,8 @@ def train(config: DDPGConfig, progress: bool | None = None,
         on_best: called with ``(steps, checkpoint)`` at every new best evaluation.
         update_fn: replaces ``ddpg_update`` (a student's update step); see ``UpdateFn``.
         algo: the name written into the checkpoint (``ddpg`` or ``td3``).
+        on_evaluation: called after every evaluation with the list of all so far
+            (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
     """
     config.validate()
     update = update_fn or ddpg_update
@@ -454,7 +457,7 @@ def train(config: DDPGConfig, progress: bool | None = None,
             on_best=None if on_best is None else (
                 lambda steps, state: on_best(steps, actor_checkpoint(learner, state, config,
                                                                      steps, algo))),
-            stop_return=config.stop_return)
+            stop_return=config.stop_return, on_evaluation=on_evaluation)
         updates = UpdateLog(every=100)
         critic_updates = steps_since_round = 0
         starting = np.ones(config.num_envs, dtype=bool)

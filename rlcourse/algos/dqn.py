@@ -256,7 +256,11 @@ DEFAULTS: dict[str, dict] = {
     # dqn-BipedalWalkerHardcoreDiscrete-v0): 14.84 over 100 greedy test episodes (the report's
     # DQN: 72.13), 4,155 s on one core; its best evaluation came at 1.6M (44.0) and the last
     # four scored 24 to 35. Over 1M steps the same settings scored -5.99; over 3M, -2.30
-    # (5,693 s; the network kept, from 2.7M steps, had the best evaluation, 45.7).
+    # (5,693 s; the network kept, from 2.7M steps, had the best evaluation, 45.7). A second
+    # stage from the shipped agent, as the pixel agent's (init_from it, a step of 1e-4 annealed
+    # over 1.5M steps, exploration held at 0.02, evaluations of 100 episodes every 100k; 2,141
+    # s) did not learn further: its evaluations stayed between -26.5 and 27.0 (step 500k's,
+    # kept), and the kept network tests 5.74.
     "rlcourse/BipedalWalkerHardcoreDiscrete-v0": {**_DISCRETE_WALKER_SETTINGS,
                                                   "total_steps": 2_000_000},
 }
@@ -494,7 +498,8 @@ def train(config: DQNConfig, progress: bool | None = None,
           callback: Callable[[int, EpisodeLog], bool] | None = None,
           target_fn: TargetFn | None = None,
           on_best: Callable[[int, dict], None] | None = None,
-          update_fn: UpdateFn | None = None) -> TrainResult:
+          update_fn: UpdateFn | None = None,
+          on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
     """Train a Q-network with DQN (and its Double / Dueling / n-step options).
 
     With ``config.eval_interval``, the greedy policy ``argmax_a Q_theta(s, a)`` is evaluated
@@ -511,6 +516,8 @@ def train(config: DQNConfig, progress: bool | None = None,
         on_best: called with ``(steps, checkpoint)`` whenever an evaluation finds a new best
             network (the CLI writes it to disk, so a long run that is stopped loses nothing).
         update_fn: replaces ``dqn_update`` (a student's whole update step); see ``UpdateFn``.
+        on_evaluation: called after every evaluation with the list of all so far
+            (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
     """
     config.validate()
     if update_fn is not None and target_fn is not None:
@@ -549,7 +556,7 @@ def train(config: DQNConfig, progress: bool | None = None,
             evaluate=lambda: greedy_evaluation(q_net, config), state=q_net.state_dict,
             on_best=None if on_best is None else (
                 lambda steps, state: on_best(steps, dqn_checkpoint(spec, state, config, steps))),
-            stop_return=config.stop_return)
+            stop_return=config.stop_return, on_evaluation=on_evaluation)
         updates = UpdateLog(every=100)
         steps_since_round = steps_since_sync = 0
 

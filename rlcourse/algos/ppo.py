@@ -337,7 +337,8 @@ def default_initialisation(model: nn.Module) -> None:
 def train(config: PPOConfig, progress: bool | None = None,
           callback: Callable[[int, EpisodeLog], bool] | None = None,
           on_best: Callable[[int, dict], None] | None = None,
-          update_fn: UpdateFn | None = None) -> TrainResult:
+          update_fn: UpdateFn | None = None,
+          on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
     """Train an actor-critic with PPO.
 
     Args:
@@ -346,6 +347,8 @@ def train(config: PPOConfig, progress: bool | None = None,
         callback: called after every update with ``(steps, log)``; return True to stop.
         on_best: called with ``(steps, checkpoint)`` at every new best evaluation.
         update_fn: replaces ``ppo_update`` (a student's update step); see ``UpdateFn``.
+        on_evaluation: called after every evaluation with the list of all so far
+            (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
     """
     config.validate()
     update = update_fn or ppo_update
@@ -364,7 +367,8 @@ def train(config: PPOConfig, progress: bool | None = None,
         reward_scaler = (RewardScaler(config.num_envs, config.gamma)
                          if config.normalize_rewards else None)
         keep_best, kept_normalizer = keep_best_actor_critic(
-            model, spec, config, observation_space, action_space, normalizer, on_best, "ppo")
+            model, spec, config, observation_space, action_space, normalizer, on_best, "ppo",
+            on_evaluation)
         updates = UpdateLog()
 
         bar = progress_bar(config.total_steps, f"ppo {config.env_id}", progress)

@@ -66,10 +66,12 @@ DEFAULTS: dict[str, dict] = {
 def train(config: TD3Config, progress: bool | None = None,
           callback: Callable[[int, EpisodeLog], bool] | None = None,
           on_best: Callable[[int, dict], None] | None = None,
-          update_fn: ddpg.UpdateFn | None = None) -> ddpg.TrainResult:
+          update_fn: ddpg.UpdateFn | None = None,
+          on_evaluation: Callable[[list[dict]], None] | None = None) -> ddpg.TrainResult:
     """Train a deterministic actor with TD3 (``rlcourse.algos.ddpg.train`` with these
     settings; the checkpoint says ``td3``)."""
-    return ddpg.train(config, progress, callback, on_best, update_fn, algo="td3")
+    return ddpg.train(config, progress, callback, on_best, update_fn, algo="td3",
+                      on_evaluation=on_evaluation)
 
 
 def act_fn_from_checkpoint(checkpoint: dict[str, Any], env_id: str,
