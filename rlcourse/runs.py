@@ -3,6 +3,7 @@
     DIR/config.json   algorithm, environment, seed, every hyperparameter, the command
     DIR/metrics.csv   one row per finished episode: step,episode,return,length,wall_s
     DIR/updates.csv   one row per update: update,step and the algorithm's losses and diagnostics
+                      (updates.csv.gz in shipped agents, where ``compress_updates`` put it)
     DIR/model.pt      the checkpoint (see ``rlcourse.checkpoints``, ``rlcourse.algos.base``)
     DIR/curve.png     the learning curve
 
@@ -15,6 +16,7 @@ one, and is not taken on Windows, which lacks ``fcntl``).
 from __future__ import annotations
 
 import csv
+import gzip
 import io
 import json
 import os
@@ -27,8 +29,8 @@ from typing import Any
 from rlcourse.checkpoints import atomic_write_bytes
 
 METRIC_COLUMNS = ("step", "episode", "return", "length", "wall_s")
-RUN_FILES = ("config.json", "metrics.csv", "updates.csv", "model.pt", "curve.png",
-             "weights.json")
+RUN_FILES = ("config.json", "metrics.csv", "updates.csv", "updates.csv.gz", "model.pt",
+             "curve.png", "weights.json")
 """A run's own files: what a training writes, and ``rlcourse.tools.half_precision``'s record
 of its ``model.pt`` (``--overwrite`` removes them all)."""
 
@@ -86,6 +88,32 @@ def read_metrics(run_dir: str | os.PathLike) -> dict[str, list[float]]:
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     return {column: [float(row[column]) for row in rows] for column in METRIC_COLUMNS}
+
+
+def open_updates(path: str | os.PathLike) -> io.TextIOBase:
+    """Open a run's ``updates.csv`` for reading, or the ``updates.csv.gz`` that
+    ``compress_updates`` left in its place (a path ending in ``.gz`` is read as gzip)."""
+    path = Path(path)
+    compressed = path.with_name(path.name + ".gz")
+    if not path.exists() and compressed.exists():
+        path = compressed
+    if path.suffix == ".gz":
+        return gzip.open(path, "rt", newline="")
+    return open(path, newline="")
+
+
+def compress_updates(run_dir: str | os.PathLike) -> int:
+    """Replace ``DIR/updates.csv`` by ``DIR/updates.csv.gz`` (gzip level 9, no timestamp, so
+    the same log gives the same bytes), written atomically before the CSV is removed; the
+    bytes saved. Shipped agents keep their update logs this way, a third of the size."""
+    source = Path(run_dir) / "updates.csv"
+    if not source.is_file():
+        raise FileNotFoundError(f"no updates.csv in {run_dir}")
+    data = source.read_bytes()
+    packed = gzip.compress(data, compresslevel=9, mtime=0)
+    atomic_write_bytes(source.with_name("updates.csv.gz"), packed)
+    source.unlink()
+    return len(data) - len(packed)
 
 
 def write_json(path: str | os.PathLike, data: Any) -> None:

@@ -152,7 +152,8 @@ def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
     from pathlib import Path
 
     run_dir = Path(__file__).resolve().parents[1] / "notebooks" / "agents" / "a2c-LunarLander-v3"
-    assert {p.name for p in run_dir.iterdir()} >= {"config.json", "metrics.csv", "updates.csv",
+    # Shipped agents keep their update log compressed (rlcourse.runs.compress_updates).
+    assert {p.name for p in run_dir.iterdir()} >= {"config.json", "metrics.csv", "updates.csv.gz",
                                                     "model.pt", "curve.png"}
     assert sum(p.stat().st_size for p in run_dir.iterdir()) < 2_000_000
     config = json.loads((run_dir / "config.json").read_text())

@@ -154,3 +154,14 @@ def test_formatter_puts_ours_beside_the_paper_and_names_the_beaten_cells():
     assert "paper DDPG -19.34 **beaten**" in text
     assert ("Cells beating the report's mean: DQN LunarLander, TD3 BipedalWalker (against "
             "DDPG).") in text
+
+
+def test_the_shipped_agents_and_measurements_stay_under_40_mb():
+    """Issue 14's limit on notebooks/agents/, every file counted (decimal megabytes)."""
+    from rlcourse.reproduce import AGENTS_DIR
+
+    sizes = {path: path.stat().st_size for path in AGENTS_DIR.rglob("*") if path.is_file()}
+    largest = sorted(sizes, key=sizes.get)[-3:]
+    assert sum(sizes.values()) < 40_000_000, (
+        f"notebooks/agents holds {sum(sizes.values()):,} bytes; the largest files: "
+        + ", ".join(f"{path.relative_to(AGENTS_DIR)} ({sizes[path]:,})" for path in largest))

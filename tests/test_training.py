@@ -117,6 +117,38 @@ def test_updates_plot_reads_the_csv_and_names_unknown_columns(tmp_path):
         plot_updates(path, ["entropy"])
 
 
+def test_a_compressed_updates_log_reads_as_the_csv_did(tmp_path):
+    import gzip
+
+    from rlcourse.runs import compress_updates
+
+    log = UpdateLog()
+    for i in range(300):
+        log.add(i, {"loss": 1.0 / (i + 1), "mean_q": float(i)})
+    text = log.to_csv()
+    before = plot_updates(_written(tmp_path / "a", text))
+    saved = compress_updates(tmp_path / "a")
+    assert not (tmp_path / "a" / "updates.csv").exists() and saved > 0
+    packed = (tmp_path / "a" / "updates.csv.gz").read_bytes()
+    assert gzip.decompress(packed).decode() == text
+    assert len(packed) + saved == len(text.encode())
+    compress_updates(_written(tmp_path / "b", text).parent)  # the same log, the same bytes
+    assert (tmp_path / "b" / "updates.csv.gz").read_bytes() == packed
+    # The run's path to updates.csv still plots it, from the .gz left in its place.
+    after = plot_updates(tmp_path / "a" / "updates.csv")
+    for old_ax, new_ax in zip(before.axes, after.axes, strict=True):
+        assert old_ax.get_title() == new_ax.get_title()
+        np.testing.assert_array_equal(old_ax.lines[0].get_ydata(), new_ax.lines[0].get_ydata())
+    with pytest.raises(FileNotFoundError, match="no updates.csv in"):
+        compress_updates(tmp_path / "a")
+
+
+def _written(folder, text):
+    folder.mkdir()
+    (folder / "updates.csv").write_text(text)
+    return folder / "updates.csv"
+
+
 def test_explained_variance():
     targets = torch.tensor([1.0, 2.0, 3.0, 4.0])
     assert explained_variance(targets, targets) == 1.0
