@@ -12,6 +12,7 @@ from rlcourse.cli import main
 from rlcourse.codesize import code_lines, package_code_lines
 from rlcourse.reproduce import AGENTS_DIR, REPRODUCTIONS, stored_results
 from rlcourse.reproduce.learning_curves import (
+    SLIM_KEEP,
     default_algos,
     evaluate_run,
     parse_algo_spec,
@@ -195,6 +196,32 @@ def test_the_stored_cartpole_sweep_holds_every_algorithm_with_5_seeds_and_100_ep
         assert all(len(run["test_returns"]) == 100 for run in entry["runs"])
         for run in entry["runs"]:
             assert (STORED / run["dir"] / "metrics.csv").is_file()
+
+
+# The LunarLander sweeps are trained in parts, a few algorithms per working session (five seeds
+# of all seven take about 18 hours on 2 cores); these are the algorithms trained so far.
+LUNAR_SWEEPS = {"LunarLander-v3": {"ppo", "dqn", "a2c"}, "LunarLanderContinuous-v3": {"ppo"}}
+
+
+@pytest.mark.parametrize("env_id", sorted(LUNAR_SWEEPS))
+def test_the_stored_lunar_lander_sweeps_hold_5_seeds_of_default_settings(env_id):
+    folder = AGENTS_DIR / f"comparison-{env_id}"
+    summary = read_summary(folder)
+    assert summary["env_id"] == env_id and summary["quick"] is False
+    assert summary["seeds"] == [0, 1, 2, 3, 4] and summary["test_episodes"] == 100
+    assert LUNAR_SWEEPS[env_id] <= set(summary["algos"]) <= set(default_algos(env_id))
+    for label, entry in summary["algos"].items():
+        assert [run["seed"] for run in entry["runs"]] == [0, 1, 2, 3, 4]
+        for run in entry["runs"]:
+            run_dir = folder / run["dir"]
+            assert len(run["test_returns"]) == 100
+            # --slim, and the half-precision check's record (rlcourse.tools.half_precision)
+            names = {path.name for path in run_dir.iterdir()}
+            assert set(SLIM_KEEP) <= names <= {*SLIM_KEEP, "weights.json"}
+            # Each run is the algorithm's tuned defaults with its seed, nothing else.
+            recorded = shlex.split(json.loads((run_dir / "config.json").read_text())["command"])
+            expected = train_command(label, env_id, run["seed"], run_dir)
+            assert recorded[1:recorded.index("--out")] == expected[:expected.index("--out")]
 
 
 def test_a_stored_sweep_cell_is_current():
