@@ -388,8 +388,8 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--episodes", type=int,
                            help="learning-curves: greedy test episodes per run (default 100)")
     reproduce.add_argument("--slim", action="store_true",
-                           help="learning-curves: keep only config.json, metrics.csv and model.pt "
-                           "of each run")
+                           help="learning-curves: keep only config.json, metrics.csv (gzipped) "
+                           "and model.pt of each run")
     reproduce.add_argument("--train", action="store_true",
                            help="first retrain the table's agents with the commands their run "
                            "directories recorded (a failed training keeps the shipped agent)")

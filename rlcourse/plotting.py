@@ -77,14 +77,14 @@ def save_learning_curve(steps: Sequence[float], returns: Sequence[float], path: 
 def plot_updates(updates_csv: str | os.PathLike, metrics: Sequence[str] | None = None,
                  window: int = 20) -> plt.Figure:
     """One panel per metric of a run's ``updates.csv`` (or its ``updates.csv.gz``,
-    ``rlcourse.runs.compress_updates``) against environment steps (rolling mean over ``window``
+    ``rlcourse.runs.compress_log``) against environment steps (rolling mean over ``window``
     rows); ``metrics`` picks columns (default: all but ``update`` and ``step``).
     """
     import csv
 
-    from rlcourse.runs import open_updates
+    from rlcourse.runs import open_log
 
-    with open_updates(updates_csv) as f:
+    with open_log(updates_csv) as f:
         rows = list(csv.DictReader(f))
     if not rows:
         raise ValueError(f"{updates_csv} has no rows: the run made no updates")

@@ -3,7 +3,8 @@
     DIR/config.json   algorithm, environment, seed, every hyperparameter, the command
     DIR/metrics.csv   one row per finished episode: step,episode,return,length,wall_s
     DIR/updates.csv   one row per update: update,step and the algorithm's losses and diagnostics
-                      (updates.csv.gz in shipped agents, where ``compress_updates`` put it)
+                      (shipped agents keep both logs as metrics.csv.gz and updates.csv.gz,
+                      where ``compress_log`` put them; ``open_log`` reads either form)
     DIR/model.pt      the checkpoint (see ``rlcourse.checkpoints``, ``rlcourse.algos.base``)
     DIR/curve.png     the learning curve
 
@@ -29,8 +30,8 @@ from typing import Any
 from rlcourse.checkpoints import atomic_write_bytes
 
 METRIC_COLUMNS = ("step", "episode", "return", "length", "wall_s")
-RUN_FILES = ("config.json", "metrics.csv", "updates.csv", "updates.csv.gz", "model.pt",
-             "curve.png", "weights.json")
+RUN_FILES = ("config.json", "metrics.csv", "metrics.csv.gz", "updates.csv", "updates.csv.gz",
+             "model.pt", "curve.png", "weights.json")
 """A run's own files: what a training writes, and ``rlcourse.tools.half_precision``'s record
 of its ``model.pt`` (``--overwrite`` removes them all)."""
 
@@ -81,18 +82,19 @@ class EpisodeLog:
 
 
 def read_metrics(run_dir: str | os.PathLike) -> dict[str, list[float]]:
-    """Read ``DIR/metrics.csv`` into columns of numbers."""
+    """Read ``DIR/metrics.csv`` (or the ``metrics.csv.gz`` in its place) into columns of
+    numbers."""
     path = Path(run_dir) / "metrics.csv"
-    if not path.is_file():
+    if not path.is_file() and not path.with_name("metrics.csv.gz").is_file():
         raise FileNotFoundError(f"no metrics.csv in {run_dir}: is it a run directory?")
-    with open(path, newline="") as f:
+    with open_log(path) as f:
         rows = list(csv.DictReader(f))
     return {column: [float(row[column]) for row in rows] for column in METRIC_COLUMNS}
 
 
-def open_updates(path: str | os.PathLike) -> io.TextIOBase:
-    """Open a run's ``updates.csv`` for reading, or the ``updates.csv.gz`` that
-    ``compress_updates`` left in its place (a path ending in ``.gz`` is read as gzip)."""
+def open_log(path: str | os.PathLike) -> io.TextIOBase:
+    """Open a run's ``metrics.csv`` or ``updates.csv`` for reading, or the ``.gz`` that
+    ``compress_log`` left in its place (a path ending in ``.gz`` is read as gzip)."""
     path = Path(path)
     compressed = path.with_name(path.name + ".gz")
     if not path.exists() and compressed.exists():
@@ -102,16 +104,22 @@ def open_updates(path: str | os.PathLike) -> io.TextIOBase:
     return open(path, newline="")
 
 
-def compress_updates(run_dir: str | os.PathLike) -> int:
-    """Replace ``DIR/updates.csv`` by ``DIR/updates.csv.gz`` (gzip level 9, no timestamp, so
-    the same log gives the same bytes), written atomically before the CSV is removed; the
-    bytes saved. Shipped agents keep their update logs this way, a third of the size."""
-    source = Path(run_dir) / "updates.csv"
+LOG_FILES = ("metrics.csv", "updates.csv")
+
+
+def compress_log(run_dir: str | os.PathLike, name: str = "updates.csv") -> int:
+    """Replace ``DIR/NAME`` (``metrics.csv`` or ``updates.csv``) by ``DIR/NAME.gz`` (gzip level
+    9, no timestamp, so the same log gives the same bytes), written atomically before the CSV
+    is removed; the bytes saved. Shipped agents keep their logs this way, a third of the size
+    or less, and everything that reads a log (``read_metrics``, ``open_log``) reads either."""
+    if name not in LOG_FILES:
+        raise ValueError(f"compress_log compresses a run's {' or '.join(LOG_FILES)}, not {name!r}")
+    source = Path(run_dir) / name
     if not source.is_file():
-        raise FileNotFoundError(f"no updates.csv in {run_dir}")
+        raise FileNotFoundError(f"no {name} in {run_dir}")
     data = source.read_bytes()
     packed = gzip.compress(data, compresslevel=9, mtime=0)
-    atomic_write_bytes(source.with_name("updates.csv.gz"), packed)
+    atomic_write_bytes(source.with_name(name + ".gz"), packed)
     source.unlink()
     return len(data) - len(packed)
 

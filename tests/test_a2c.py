@@ -152,9 +152,9 @@ def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
     from pathlib import Path
 
     run_dir = Path(__file__).resolve().parents[1] / "notebooks" / "agents" / "a2c-LunarLander-v3"
-    # Shipped agents keep their update log compressed (rlcourse.runs.compress_updates).
-    assert {p.name for p in run_dir.iterdir()} >= {"config.json", "metrics.csv", "updates.csv.gz",
-                                                    "model.pt", "curve.png"}
+    # Shipped agents keep their logs compressed (python -m rlcourse.tools.compress_logs).
+    assert {p.name for p in run_dir.iterdir()} >= {"config.json", "metrics.csv.gz",
+                                                    "updates.csv.gz", "model.pt", "curve.png"}
     assert sum(p.stat().st_size for p in run_dir.iterdir()) < 2_000_000
     config = json.loads((run_dir / "config.json").read_text())
     assert config["algo"] == "a2c" and config["selected_step"] in [

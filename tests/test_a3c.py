@@ -29,6 +29,7 @@ from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import evaluate
 from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
 from rlcourse.reproduce import agent_dir
+from rlcourse.runs import open_log
 from rlcourse.training import VectorStepper
 
 SMALL = {"hidden_sizes": [16], "value_hidden_sizes": [16]}
@@ -367,8 +368,8 @@ def test_shipped_agent_is_the_defaults_run_and_scores(capsys, env_id, info_key, 
     assert config["config"]["workers"] == DEFAULTS[env_id].get("workers", 2)
     assert config["config"]["env_id"] == env_id
     assert config["config"] == {**config["config"], **DEFAULTS[env_id]}
-    header = (run_dir / "metrics.csv").read_text().splitlines()[0]
-    assert header.endswith(",worker")
+    with open_log(run_dir / "metrics.csv") as log:  # shipped: metrics.csv.gz
+        assert log.readline().rstrip("\n").endswith(",worker")
     capsys.readouterr()
     assert main(["evaluate", str(run_dir), "--episodes", "10", "--seed", "10000", "--json"]
                 + (["--info", info_key] if info_key else [])) == 0

@@ -332,7 +332,7 @@ def test_cli_train_and_evaluate(tmp_path, capsys):
 
 def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
     run_dir = AGENTS / "dqn-LunarLander-v3"
-    assert {p.name for p in run_dir.iterdir()} >= {"config.json", "metrics.csv", "model.pt",
+    assert {p.name for p in run_dir.iterdir()} >= {"config.json", "metrics.csv.gz", "model.pt",
                                                     "curve.png"}
     assert sum(p.stat().st_size for p in run_dir.iterdir()) < 1_000_000
     config = json.loads((run_dir / "config.json").read_text())
@@ -350,7 +350,7 @@ def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
 ])
 def test_shipped_flappy_bird_agents_pass_pipes(name, episodes, least_mean_pipes, capsys):
     run_dir = AGENTS / name
-    assert {p.name for p in run_dir.iterdir()} >= {"config.json", "metrics.csv", "model.pt",
+    assert {p.name for p in run_dir.iterdir()} >= {"config.json", "metrics.csv.gz", "model.pt",
                                                     "curve.png"}
     assert sum(p.stat().st_size for p in run_dir.iterdir()) < 8_000_000
     config = json.loads((run_dir / "config.json").read_text())

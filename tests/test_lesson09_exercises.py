@@ -189,7 +189,28 @@ def test_the_numeric_questions_come_from_the_stored_sweep():
 QUESTION_MISTAKES = {
     "q_narrow_interval": ["a", "c", "d"],
     "q_which_when": ["a", "b", "d"],
+    "q_kept_network": ["a", "c", "d"],
 }
+
+
+def test_the_kept_network_question_rests_on_the_stored_lunar_lander_sweep():
+    """Question 5's premises, read off the stored A3C runs: every run's last 100 training
+    episodes average -109 to 59 while its kept network tests 188 to 220; each kept network
+    comes from before the run's end, and its last five greedy evaluations had fallen too."""
+    from rlcourse.reproduce import AGENTS_DIR
+    from rlcourse.reproduce.learning_curves import read_summary
+    from rlcourse.runs import read_config, read_metrics
+
+    folder = AGENTS_DIR / "comparison-LunarLander-v3"
+    runs = read_summary(folder)["algos"]["a3c"]["runs"]
+    assert [run["seed"] for run in runs] == [0, 1, 2, 3, 4]
+    for run in runs:
+        config, metrics = read_config(folder / run["dir"]), read_metrics(folder / run["dir"])
+        assert -110 <= np.mean(metrics["return"][-100:]) <= 60
+        assert 187 <= np.mean(run["test_returns"]) <= 220
+        evaluations = config["evaluations"]
+        assert config["selected_step"] < evaluations[-1]["steps"]
+        assert -110 <= np.mean([e["mean"] for e in evaluations[-5:]]) <= 65
 
 
 @pytest.mark.parametrize("name", sorted(QUESTION_MISTAKES))

@@ -2,6 +2,7 @@
 command line's own training path, a 100-episode test of each kept agent, one summary file;
 and the stored sweeps and tables the lesson-09 notebook reads."""
 
+import gzip
 import json
 import shlex
 
@@ -12,6 +13,7 @@ from rlcourse.cli import main
 from rlcourse.codesize import code_lines, package_code_lines
 from rlcourse.reproduce import AGENTS_DIR, REPRODUCTIONS, stored_results
 from rlcourse.reproduce.learning_curves import (
+    SLIM_ALSO_KEEPS,
     SLIM_KEEP,
     default_algos,
     evaluate_run,
@@ -21,6 +23,7 @@ from rlcourse.reproduce.learning_curves import (
     sweep,
     train_command,
 )
+from rlcourse.runs import read_metrics
 
 
 @pytest.fixture(scope="module")
@@ -41,8 +44,8 @@ def test_tiny_sweep_writes_ordinary_run_directories_and_one_summary(tiny_sweep):
         assert [run["seed"] for run in entry["runs"]] == [0, 1]
         for run in entry["runs"]:
             run_dir = out / run["dir"]
-            assert sorted(p.name for p in run_dir.iterdir()) == ["config.json", "metrics.csv",
-                                                                 "model.pt"]
+            assert sorted(p.name for p in run_dir.iterdir()) == ["config.json",
+                                                                 "metrics.csv.gz", "model.pt"]
             config = json.loads((run_dir / "config.json").read_text())
             assert config["command"].startswith(f"rlcourse train {entry['algo']} --env "
                                                 f"CartPole-v1 --seed {run['seed']}")
@@ -66,9 +69,13 @@ def test_seeds_give_the_same_training_again(tiny_sweep, tmp_path):
     first = summary["algos"]["actor-critic-psi=return"]["runs"][1]
     assert again["algos"]["actor-critic-psi=return"]["runs"][0]["test_returns"] == \
         first["test_returns"]
-    before = (out / first["dir"] / "metrics.csv").read_text().splitlines()
+    # The slim run's log is the gzipped CSV of the same episodes (wall-clock seconds aside).
+    before = gzip.decompress((out / first["dir"] / "metrics.csv.gz").read_bytes())
     after = (tmp_path / first["dir"] / "metrics.csv").read_text().splitlines()
-    assert [row.rsplit(",", 1)[0] for row in before] == [row.rsplit(",", 1)[0] for row in after]
+    assert [row.rsplit(",", 1)[0] for row in before.decode().splitlines()] == \
+        [row.rsplit(",", 1)[0] for row in after]
+    assert read_metrics(out / first["dir"])["return"] == read_metrics(tmp_path / first["dir"])[
+        "return"]
 
 
 def test_a_sweep_run_again_keeps_its_finished_runs_and_trains_what_is_missing(tiny_sweep,
@@ -79,14 +86,18 @@ def test_a_sweep_run_again_keeps_its_finished_runs_and_trains_what_is_missing(ti
     out = tmp_path / first.name
     shutil.copytree(first, out)  # the same folder name: the recorded commands name it
     run = summary["algos"]["ppo"]["runs"][0]
-    metrics_before = (out / run["dir"] / "metrics.csv").read_bytes()
+    metrics_before = (out / run["dir"] / "metrics.csv.gz").read_bytes()
     (out / "ppo-seed1" / "model.pt").unlink()  # as if the sweep had been stopped there
+    (out / run["dir"] / "weights.json").write_text("{}")  # the half-precision check's record
+    (out / run["dir"] / "curve.png").write_bytes(b"")  # what --slim removes
     messages = []
     again = sweep("CartPole-v1", [0, 1], out, algos=["ppo"], episodes=3, quick=True,
                   slim=True, log=messages.append)
     assert any("ppo seed 0: kept the finished run" in message for message in messages)
     assert any(message.startswith("ppo seed 1: rlcourse train ppo") for message in messages)
-    assert (out / run["dir"] / "metrics.csv").read_bytes() == metrics_before
+    assert (out / run["dir"] / "metrics.csv.gz").read_bytes() == metrics_before
+    assert sorted(p.name for p in (out / run["dir"]).iterdir()) == [
+        "config.json", "metrics.csv.gz", "model.pt", "weights.json"]
     assert [r["test_returns"] for r in again["algos"]["ppo"]["runs"]] == \
         [r["test_returns"] for r in summary["algos"]["ppo"]["runs"]]
 
@@ -195,12 +206,12 @@ def test_the_stored_cartpole_sweep_holds_every_algorithm_with_5_seeds_and_100_ep
         assert [run["seed"] for run in entry["runs"]] == [0, 1, 2, 3, 4]
         assert all(len(run["test_returns"]) == 100 for run in entry["runs"])
         for run in entry["runs"]:
-            assert (STORED / run["dir"] / "metrics.csv").is_file()
+            assert (STORED / run["dir"] / "metrics.csv.gz").is_file()
 
 
 # The LunarLander sweeps are trained in parts, a few algorithms per working session (five seeds
 # of all seven take about 18 hours on 2 cores); these are the algorithms trained so far.
-LUNAR_SWEEPS = {"LunarLander-v3": {"ppo", "dqn", "a2c"}, "LunarLanderContinuous-v3": {"ppo"}}
+LUNAR_SWEEPS = {"LunarLander-v3": {"ppo", "dqn", "a2c", "a3c"}, "LunarLanderContinuous-v3": {"ppo"}}
 
 
 @pytest.mark.parametrize("env_id", sorted(LUNAR_SWEEPS))
@@ -217,7 +228,7 @@ def test_the_stored_lunar_lander_sweeps_hold_5_seeds_of_default_settings(env_id)
             assert len(run["test_returns"]) == 100
             # --slim, and the half-precision check's record (rlcourse.tools.half_precision)
             names = {path.name for path in run_dir.iterdir()}
-            assert set(SLIM_KEEP) <= names <= {*SLIM_KEEP, "weights.json"}
+            assert set(SLIM_KEEP) <= names <= {*SLIM_KEEP, *SLIM_ALSO_KEEPS}
             # Each run is the algorithm's tuned defaults with its seed, nothing else.
             recorded = shlex.split(json.loads((run_dir / "config.json").read_text())["command"])
             expected = train_command(label, env_id, run["seed"], run_dir)

@@ -88,7 +88,9 @@ def test_a_retrain_replaces_the_run_directory(tmp_path, capsys):
     config = json.loads((run_dir / "config.json").read_text())
     assert config["config"]["total_steps"] == 2000 and "train_wall_s" in config
     assert config["command"] == TINY.replace("/tmp/elsewhere", str(run_dir))
-    assert {"metrics.csv", "model.pt", "curve.png"} <= {p.name for p in run_dir.iterdir()}
+    # the shipped agents' form: logs gzipped (python -m rlcourse.tools.compress_logs)
+    names = {p.name for p in run_dir.iterdir()}
+    assert {"metrics.csv.gz", "model.pt", "curve.png"} <= names and "metrics.csv" not in names
     assert [p.name for p in run_dir.parent.iterdir()] == ["ppo-CartPole-v1"]  # no leftovers
 
 

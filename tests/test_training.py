@@ -120,19 +120,19 @@ def test_updates_plot_reads_the_csv_and_names_unknown_columns(tmp_path):
 def test_a_compressed_updates_log_reads_as_the_csv_did(tmp_path):
     import gzip
 
-    from rlcourse.runs import compress_updates
+    from rlcourse.runs import compress_log
 
     log = UpdateLog()
     for i in range(300):
         log.add(i, {"loss": 1.0 / (i + 1), "mean_q": float(i)})
     text = log.to_csv()
     before = plot_updates(_written(tmp_path / "a", text))
-    saved = compress_updates(tmp_path / "a")
+    saved = compress_log(tmp_path / "a")
     assert not (tmp_path / "a" / "updates.csv").exists() and saved > 0
     packed = (tmp_path / "a" / "updates.csv.gz").read_bytes()
     assert gzip.decompress(packed).decode() == text
     assert len(packed) + saved == len(text.encode())
-    compress_updates(_written(tmp_path / "b", text).parent)  # the same log, the same bytes
+    compress_log(_written(tmp_path / "b", text).parent)  # the same log, the same bytes
     assert (tmp_path / "b" / "updates.csv.gz").read_bytes() == packed
     # The run's path to updates.csv still plots it, from the .gz left in its place.
     after = plot_updates(tmp_path / "a" / "updates.csv")
@@ -140,7 +140,54 @@ def test_a_compressed_updates_log_reads_as_the_csv_did(tmp_path):
         assert old_ax.get_title() == new_ax.get_title()
         np.testing.assert_array_equal(old_ax.lines[0].get_ydata(), new_ax.lines[0].get_ydata())
     with pytest.raises(FileNotFoundError, match="no updates.csv in"):
-        compress_updates(tmp_path / "a")
+        compress_log(tmp_path / "a")
+    with pytest.raises(ValueError, match="compresses a run's metrics.csv or updates.csv, not "
+                                         "'config.json'"):
+        compress_log(tmp_path / "a", "config.json")
+
+
+def test_a_compressed_metrics_log_reads_as_the_csv_did(tmp_path):
+    from rlcourse.runs import EpisodeLog, compress_log, read_metrics
+
+    log = EpisodeLog()
+    for i in range(50):
+        log.add(step=10 * (i + 1), episode_return=float(i) / 3, length=10, wall_s=0.5 * i)
+    (tmp_path / "metrics.csv").write_text(log.to_csv())
+    before = read_metrics(tmp_path)
+    assert before["return"][:2] == [0.0, pytest.approx(1 / 3, rel=1e-5)]
+    assert compress_log(tmp_path, "metrics.csv") > 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.csv.gz"]
+    assert read_metrics(tmp_path) == before
+    (tmp_path / "metrics.csv.gz").unlink()
+    with pytest.raises(FileNotFoundError, match="no metrics.csv in"):
+        read_metrics(tmp_path)
+
+
+def test_the_compress_logs_tool_compresses_run_directories_and_sweep_folders(tmp_path, capsys):
+    from rlcourse.runs import read_metrics
+    from rlcourse.tools.compress_logs import main as compress_logs
+
+    shipped, sweep = tmp_path / "dqn-X", tmp_path / "comparison-X"
+    for run_dir in (shipped, sweep / "ppo-seed0", sweep / "ppo-seed1"):
+        run_dir.mkdir(parents=True)
+        (run_dir / "config.json").write_text("{}")
+        (run_dir / "metrics.csv").write_text(
+            "step,episode,return,length,wall_s\n" + "".join(
+                f"{10 * i},{i},{i / 7:.6g},10,{i:.3f}\n" for i in range(1, 200)))
+    (shipped / "updates.csv").write_text("update,step,loss\n" + "1,10,0.5\n" * 100)
+    before = read_metrics(sweep / "ppo-seed1")
+    assert compress_logs([str(shipped), str(sweep)]) == 0
+    out = capsys.readouterr().out
+    assert f"{shipped}: metrics.csv, updates.csv compressed" in out
+    assert f"{sweep / 'ppo-seed0'}: metrics.csv compressed" in out
+    assert sorted(p.name for p in shipped.iterdir()) == ["config.json", "metrics.csv.gz",
+                                                         "updates.csv.gz"]
+    assert read_metrics(sweep / "ppo-seed1") == before
+    assert compress_logs([str(shipped)]) == 0  # nothing left to compress: nothing changes
+    assert capsys.readouterr().out == "0 bytes saved in all\n"
+    with pytest.raises(SystemExit):
+        compress_logs([str(shipped / "config.json")])
+    assert "is not a folder: give run directories or folders of them" in capsys.readouterr().err
 
 
 def _written(folder, text):

@@ -402,6 +402,15 @@ QUESTIONS = [
               "environment steps as the others: it learns only from whole episodes",
          "d": "DDPG cannot act in CartPole-v1: its two actions are discrete, and DDPG's "
               "actor outputs a continuous action"}),
+    multiple_choice(
+        "q_kept_network", LESSON, "b",
+        {"a": "the test seeds only draw the terrain and the first push from the same "
+              "distribution as in training; and the runs' own greedy evaluations fell too, "
+              "to between -110 and 65 over their last five",
+         "c": "each episode's return is one worker's own sum of rewards; nothing is averaged "
+              "over the workers or halved",
+         "d": "the returns in metrics.csv are the environment's rewards only; the entropy "
+              "bonus enters the loss, not the logged return"}),
 ]
 
 

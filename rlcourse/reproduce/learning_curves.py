@@ -16,7 +16,9 @@ environment's threshold (the first greedy evaluation during training that reache
 the algorithms that make them), and the test return of every episode (what the notebook's
 bootstrap intervals are computed from). A run directory that already holds a finished training
 of the same command is kept, not trained again, so an interrupted sweep resumes. With
-``--slim`` each run directory keeps only ``config.json``, ``metrics.csv`` and ``model.pt``.
+``--slim`` each run directory keeps only ``config.json``, ``metrics.csv.gz`` (its
+``metrics.csv`` compressed, ``rlcourse.runs.compress_log``), ``model.pt`` and, where
+``rlcourse.tools.half_precision`` left one, ``weights.json``.
 
 An algorithm spec is a registry name, optionally with ``--set`` overrides after a colon:
 ``actor-critic:psi=return`` (run directories ``actor-critic-psi=return-seedS``). By default the
@@ -60,7 +62,10 @@ SWEEP_SETTINGS: dict[tuple[str, str], tuple[str, ...]] = {
 """Command-line arguments the sweep adds for an (algorithm, environment); ``"*"``: any
 environment."""
 
-SLIM_KEEP = ("config.json", "metrics.csv", "model.pt")
+SLIM_KEEP = ("config.json", "metrics.csv.gz", "model.pt")
+SLIM_ALSO_KEEPS = ("weights.json",)
+"""What ``--slim`` leaves besides ``SLIM_KEEP`` where it exists: the record of
+``rlcourse.tools.half_precision``, which says why a ``model.pt`` is (or is not) float16."""
 
 
 def parse_algo_spec(spec: str) -> tuple[str, str, list[str]]:
@@ -247,7 +252,7 @@ def sweep(env_id: str, seeds: Sequence[int], out_dir: str | os.PathLike,
     fails.
     """
     from rlcourse.cli import main as cli_main
-    from rlcourse.runs import write_json
+    from rlcourse.runs import compress_log, write_json
 
     seeds, specs, episodes = check_options(env_id, seeds, algos, episodes, quick)
     log = log or (lambda message: print(message, file=sys.stderr, flush=True))
@@ -284,8 +289,10 @@ def sweep(env_id: str, seeds: Sequence[int], out_dir: str | os.PathLike,
             record = run_record(run_dir, threshold)
             record["test_returns"] = evaluate_run(run_dir, episodes)
             if slim:
+                if (run_dir / "metrics.csv").is_file():
+                    compress_log(run_dir, "metrics.csv")
                 for path in run_dir.iterdir():
-                    if path.name not in SLIM_KEEP:
+                    if path.name not in (*SLIM_KEEP, *SLIM_ALSO_KEEPS):
                         path.unlink()
             runs.append(record)
             mean = sum(record["test_returns"]) / episodes

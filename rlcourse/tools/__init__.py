@@ -1,1 +1,2 @@
-"""Maintainer tools: executing the lecture notebooks."""
+"""Maintainer tools: executing the lecture notebooks (``execute_notebooks``), and keeping the
+shipped agents small (``half_precision`` for weights, ``compress_logs`` for training logs)."""
