@@ -124,6 +124,13 @@ def compress_log(run_dir: str | os.PathLike, name: str = "updates.csv") -> int:
     return len(data) - len(packed)
 
 
+def compress_logs(run_dir: str | os.PathLike) -> dict[str, int]:
+    """``compress_log`` for each of ``LOG_FILES`` that ``run_dir`` holds: the bytes saved by
+    name (empty where there was nothing to compress)."""
+    return {name: compress_log(run_dir, name) for name in LOG_FILES
+            if (Path(run_dir) / name).is_file()}
+
+
 def write_json(path: str | os.PathLike, data: Any) -> None:
     """Write ``data`` as indented JSON, atomically."""
     atomic_write_bytes(path, (json.dumps(data, indent=2, sort_keys=True) + "\n").encode())

@@ -200,7 +200,7 @@ def install(job: Retrain, outcome: Outcome) -> None:
     the command with ``--out`` set to the run directory, as ``--dry-run`` prints it, and its
     logs are gzipped (``metrics.csv.gz``, ``updates.csv.gz``) as the shipped agents' are.
     """
-    from rlcourse.runs import LOG_FILES, compress_log, read_config, write_json
+    from rlcourse.runs import compress_logs, read_config, write_json
 
     target = job.run_dir
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -215,9 +215,7 @@ def install(job: Retrain, outcome: Outcome) -> None:
             config = read_config(staging)
             config["command"] = shlex.join(job.argv or ())
             write_json(staging / "config.json", config)
-        for name in LOG_FILES:
-            if (staging / name).is_file():
-                compress_log(staging, name)
+        compress_logs(staging)
         os.chmod(staging, 0o777 & ~_umask())
         if target.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))

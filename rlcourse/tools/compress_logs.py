@@ -4,7 +4,7 @@
 
 In every run directory (and every run directory one level down, as in a sweep folder such as
 ``comparison-CartPole-v1/``) ``metrics.csv`` and ``updates.csv`` are replaced by
-``metrics.csv.gz`` and ``updates.csv.gz`` (``rlcourse.runs.compress_log``: level 9, no
+``metrics.csv.gz`` and ``updates.csv.gz`` (``rlcourse.runs.compress_logs``: level 9, no
 timestamp, so the same log always gives the same bytes). Everything that reads a log reads
 either form (``read_metrics``, ``open_log``, ``plot_updates``), so nothing else changes; the
 logs take a third of the room or less. It prints what it saved, per folder and in all.
@@ -19,7 +19,7 @@ import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from rlcourse.runs import LOG_FILES, compress_log
+from rlcourse.runs import compress_logs
 
 
 def run_directories(paths: Sequence[str | Path]) -> Iterator[Path]:
@@ -48,12 +48,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(str(error))
     total = 0
     for folder in folders:
-        names = [name for name in LOG_FILES if (folder / name).is_file()]
-        if not names:
+        saved = compress_logs(folder)
+        if not saved:
             continue
-        saved = sum(compress_log(folder, name) for name in names)
-        total += saved
-        print(f"{folder}: {', '.join(names)} compressed, {saved:,} bytes saved")
+        total += sum(saved.values())
+        print(f"{folder}: {', '.join(saved)} compressed, {sum(saved.values()):,} bytes saved")
     print(f"{total:,} bytes saved in all")
     return 0
 
