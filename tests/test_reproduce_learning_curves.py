@@ -210,8 +210,9 @@ def test_the_stored_cartpole_sweep_holds_every_algorithm_with_5_seeds_and_100_ep
 
 
 # The LunarLander sweeps are trained in parts, a few algorithms per working session (five seeds
-# of all seven take about 18 hours on 2 cores); these are the algorithms trained so far.
-LUNAR_SWEEPS = {"LunarLander-v3": {"ppo", "dqn", "a2c", "a3c"}, "LunarLanderContinuous-v3": {"ppo"}}
+# of all seven take about 13 hours on 2 cores); these are the algorithms trained so far.
+LUNAR_SWEEPS = {"LunarLander-v3": {"ppo", "dqn", "a2c", "a3c"},
+                "LunarLanderContinuous-v3": {"ppo", "td3"}}
 
 
 @pytest.mark.parametrize("env_id", sorted(LUNAR_SWEEPS))
