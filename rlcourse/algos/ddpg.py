@@ -193,8 +193,9 @@ DEFAULTS: dict[str, dict] = {
     # kept by 100 evaluation episodes every 5k steps: DDPG's greedy score swings by 100 and more
     # between evaluations, and 20 episodes picked an actor that scored 160.15 +- 143.08 over 100
     # test episodes, from the very same run. Seed 0
-    # (notebooks/agents/ddpg-LunarLanderContinuous-v3): 230.97 +- 90.71; seed 1: 195.33. With
-    # TD3's equal steps seed 0 scored 126.36 (lesson 07).
+    # (notebooks/agents/ddpg-LunarLanderContinuous-v3): 230.97 +- 90.71; seeds 1-4 (lesson 09's
+    # sweep): 195.33, 233.75, 248.39, 125.80. With TD3's equal steps seed 0 scored 126.36
+    # (lesson 07).
     "LunarLanderContinuous-v3": {"total_steps": 300_000, "learning_starts": 10_000,
                                  "actor_learning_rate": 1e-4,
                                  "gamma": 0.98, "buffer_size": 200_000,
