@@ -210,13 +210,16 @@ DEFAULTS: dict[str, dict] = {
     # same settings had not learnt by 129k steps (-100 to -145). With TD3's equal steps (1e-3),
     # seed 0 kept an actor of step 120k that scored -82.03; TD3 walked by 160k.
     "BipedalWalker-v3": {**WALKER_SETTINGS, "total_steps": 300_000, "actor_learning_rate": 1e-4},
-    # Not shipped yet. Seed 0 with these settings and 20 evaluation episodes, stopped at 464k
-    # steps (about 6,640 s on one core), kept the actor of step 200k, which falls: -94.13 over
-    # 100 test episodes, below the comparison report's -25.61. A curriculum did no better: from
-    # the plain walker's actor (init_from=notebooks/agents/ddpg-BipedalWalker-v3,
-    # critic_warmup_steps=20_000, actor_learning_rate=1e-4, seed 0, 360k steps, 4,010 s; the
-    # loaded actor itself scores -78.74 over the 100 hardcore test episodes) no evaluation rose
-    # much above the loaded actor's (-84.5 at 20k; the best, -83.0 at 160k, tests -87.42).
+    # Every run tried falls. Seed 0 with these settings and 20 evaluation episodes, stopped at
+    # 464k steps (about 6,640 s on one core), kept the actor of step 200k: -94.13 over 100 test
+    # episodes, below the comparison report's -25.61. With actor_learning_rate=1e-4, seeds 1
+    # and 2 (stopped at 315k and 298k steps, 3,864 and 3,681 s) kept actors that test -91.66
+    # and -104.20. The shipped notebooks/agents/ddpg-BipedalWalkerHardcore-v3 is a curriculum
+    # that did no better than its start: from the plain walker's actor
+    # (init_from=notebooks/agents/ddpg-BipedalWalker-v3, critic_warmup_steps=20_000,
+    # actor_learning_rate=1e-4, seed 0, 360k steps, 4,010 s; the loaded actor itself scores
+    # -78.74 over the 100 hardcore test episodes) no evaluation rose much above the loaded
+    # actor's (-84.5 at 20k; the best, -83.0 at 160k, tests -87.42).
     "BipedalWalkerHardcore-v3": {**WALKER_SETTINGS, "total_steps": 1_000_000},
     # The racetrack paper's environment, trained with 3 other vehicles as the paper did: its
     # DDPG's two layers of 256 and minibatches of 64, with the discount its PPO used (0.9;
