@@ -1,24 +1,34 @@
 """The algorithm layer's refactors change no result: fixed seeds give the pinned numbers.
 
-The pins (``tests/data/refactor_pins.json``, and the AVX2 machines' file beside it: see
-``tests/refactor_pins.py``) were written by ``tests/refactor_pins.py`` on the
-code before the shared trainer pieces (``rlcourse.training``) were split out of ``dqn.py``.
-They cover REINFORCE with and without a Gaussian policy, DQN with hard and soft target
-updates, Double / Dueling / n-step targets, keep-best evaluation and the pixel memory.
+The pins (``tests/data/refactor_pins.json``) were written by ``tests/refactor_pins.py`` before
+each refactor of the trainers, in a child process whose kernels are held to AVX2 (see that
+file). They cover REINFORCE with and without a Gaussian policy; DQN with hard and soft target
+updates, Double / Dueling / n-step targets, keep-best evaluation and the pixel memory; A2C and
+PPO with keep-best, Gaussian policies and observation and reward normalisation; the four
+actor-critic scores; DDPG with Gaussian and Ornstein-Uhlenbeck noise and a critic warm-up; TD3;
+and A3C with one worker.
 """
 
 import json
 
 import pytest
-from refactor_pins import PINS, RUNS, run
+from refactor_pins import PINS, RUNS, run_pinned
 
 PINNED = json.loads(PINS.read_text())
 
 
+@pytest.fixture(scope="module")
+def runs():
+    return run_pinned(sorted(RUNS))
+
+
+def test_every_run_is_pinned():
+    assert sorted(PINNED) == sorted(RUNS)
+
+
 @pytest.mark.parametrize("name", sorted(RUNS))
-def test_run_reproduces_its_pinned_numbers(name):
-    got = run(name)
-    want = PINNED[name]
+def test_run_reproduces_its_pinned_numbers(runs, name):
+    got, want = runs[name], PINNED[name]
     assert got["steps"] == want["steps"]
     assert got["lengths"] == want["lengths"]
     assert got["returns"] == pytest.approx(want["returns"], abs=1e-3)
