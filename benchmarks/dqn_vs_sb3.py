@@ -36,6 +36,7 @@ from rlcourse.algos.dqn import (
     train,
 )
 from rlcourse.evaluation import evaluate
+from rlcourse.training import Callbacks
 
 THRESHOLD = 475.0
 EVAL_EPISODES, EVAL_SEED = 100, 12345
@@ -66,7 +67,7 @@ def ours(seed: int) -> dict[str, float]:
         return False  # the whole run is timed too
 
     start = time.perf_counter()
-    result = train(config, progress=False, callback=test, update_fn=update)
+    result = train(config, progress=False, callbacks=Callbacks(on_episodes=test), update_fn=update)
     end = result.evaluations[-1]["steps"] if result.evaluations else config.total_steps
     watch.finish(end, q_network_act_fn(result.q_net))
     seconds = time.perf_counter() - start - watch.paused

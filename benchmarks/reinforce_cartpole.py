@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from rlcourse.algos.reinforce import DEFAULTS, ReinforceConfig, train
+from rlcourse.training import Callbacks
 
 THRESHOLD = 475.0
 
@@ -38,7 +39,7 @@ def ours(seed: int) -> dict[str, float]:
         return False
 
     config = ReinforceConfig(**{**DEFAULTS["CartPole-v1"], "seed": seed})
-    result = train(config, progress=False, callback=stop_when_solved)
+    result = train(config, progress=False, callbacks=Callbacks(on_episodes=stop_when_solved))
     steps = result.log.steps[-1]
     return {"steps_to_475": reached.get("steps", float("nan")),
             "seconds_to_475": reached.get("wall_s", float("nan")),

@@ -29,6 +29,7 @@ def ours(seed: int, watch) -> dict[str, float]:
     """rlcourse's TD3 with its tuned defaults, stopped at the first passing test."""
     from rlcourse.algos.ddpg import deterministic_act_fn
     from rlcourse.algos.td3 import DEFAULTS, TD3Config, train
+    from rlcourse.training import Callbacks
 
     config = TD3Config(**{**DEFAULTS["Pendulum-v1"], "seed": seed})
     learners = []
@@ -45,7 +46,7 @@ def ours(seed: int, watch) -> dict[str, float]:
         return bool(learners) and watch.maybe_test(steps, deterministic_act_fn(
             learners[0].actor))
 
-    result = train(config, progress=False, callback=test, update_fn=update)
+    result = train(config, progress=False, callbacks=Callbacks(on_episodes=test), update_fn=update)
     end = result.evaluations[-1]["steps"] if result.evaluations else config.total_steps
     watch.finish(end, deterministic_act_fn(result.actor))
     return watch.result(config.total_steps)

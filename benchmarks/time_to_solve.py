@@ -14,6 +14,7 @@ from collections.abc import Callable
 import numpy as np
 
 from rlcourse.evaluation import evaluate
+from rlcourse.training import Callbacks
 
 
 class Stopwatch:
@@ -94,7 +95,8 @@ def race_actor_critic(config, train: Callable, update: Callable, env_id: str,
         act = policy_act_fn(models[0], env.observation_space, env.action_space, True)
         return watch.maybe_test(steps, act)
 
-    result = train(config, progress=False, callback=test, update_fn=first_model_update)
+    result = train(config, progress=False, callbacks=Callbacks(on_episodes=test),
+                   update_fn=first_model_update)
     end = result.evaluations[-1]["steps"] if result.evaluations else config.total_steps
     watch.finish(end, policy_act_fn(result.model, env.observation_space, env.action_space,
                                     True))

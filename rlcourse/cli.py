@@ -13,18 +13,13 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import shlex
-import signal
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from rlcourse.quick import is_quick
-
-if TYPE_CHECKING:
-    from rlcourse.runs import RunDirectory
 
 
 class UsageError(Exception):
@@ -32,126 +27,20 @@ class UsageError(Exception):
 
 
 def _train(args: argparse.Namespace) -> int:
-    import rlcourse  # noqa: F401  (registers the course's environments)
-    from rlcourse.algos.base import InitFromError
-    from rlcourse.algos.registry import (
-        build_config,
-        check_action_space,
-        get_algorithm,
-        parse_overrides,
-    )
-    from rlcourse.envs.vector import check_env_id
-    from rlcourse.runs import RunDirectory
+    from rlcourse.runner import TrainRequest, TrainRequestError, train_run
 
-    try:
-        algorithm = get_algorithm(args.algo)
-        check_env_id(args.env)  # a clear error for an unknown id, before anything is built
-        check_action_space(algorithm, args.env, _spaces(args.env)[1])
-        overrides = parse_overrides(algorithm.config_type(), args.set or [])
-        if args.seed is not None:
-            overrides["seed"] = args.seed
-        if args.total_steps is not None:
-            overrides["total_steps"] = args.total_steps
-        if args.workers is not None:
-            if "workers" not in {f.name for f in dataclasses.fields(algorithm.config_type())}:
-                raise ValueError(f"--workers applies to asynchronous algorithms (a3c), not "
-                                 f"{args.algo}")
-            overrides["workers"] = args.workers
-        for option in ("backend", "address"):
-            value = getattr(args, option)
-            if value is None:
-                continue
-            if option not in {f.name for f in dataclasses.fields(algorithm.config_type())}:
-                raise ValueError(f"--{option} applies to a3c, not {args.algo}")
-            overrides[option] = value
-        config = build_config(algorithm, args.env, overrides)
-    except ValueError as error:
-        raise UsageError(str(error)) from None
-    if is_quick() and args.total_steps is None:
-        config.total_steps = max(config.total_steps // 20, 1_000)
-    out = Path(args.out or f"runs/{args.algo}-{args.env.replace('/', '-')}-seed{config.seed}")
     # --overwrite is left out of the recorded command: it says where to write, not how to train.
     command = ["rlcourse", *(arg for arg in args.argv if arg != "--overwrite")]
+    request = TrainRequest(
+        algo=args.algo, env_id=args.env, out=args.out, seed=args.seed,
+        total_steps=args.total_steps, workers=args.workers, backend=args.backend,
+        address=args.address, assignments=tuple(args.set or ()), quick=is_quick(),
+        overwrite=args.overwrite, progress=None if args.progress else False,
+        command=shlex.join(command))
     try:
-        run = RunDirectory(out, {"algo": args.algo, "env_id": args.env, "seed": config.seed,
-                                 "quick": is_quick(), "config": dataclasses.asdict(config),
-                                 "command": shlex.join(command)}, overwrite=args.overwrite)
-    except ValueError as error:
+        return train_run(request)
+    except TrainRequestError as error:
         raise UsageError(str(error)) from None
-    try:
-        return _train_into(run, algorithm, config, args)
-    except InitFromError as error:  # raised before any training: nothing to keep
-        run.discard()
-        raise UsageError(str(error)) from None
-    finally:
-        run.close()  # the folder is free for the next training
-
-
-def _train_into(run: RunDirectory, algorithm: Any, config: Any, args: argparse.Namespace) -> int:
-    """Train ``config`` with Ctrl-C handling, writing the run directory ``run``; the exit code."""
-    from rlcourse.algos.base import TrainingFailed
-
-    out = run.path
-    write_episodes = run.episode_writer()
-    stop = _StopOnCtrlC()
-    last_steps = 0
-
-    def callback(steps: int, log: Any) -> bool:
-        nonlocal last_steps
-        last_steps = steps
-        return write_episodes(steps, log) or stop.requested
-
-    hooks: dict[str, Any] = {"callback": callback}
-    if getattr(config, "eval_interval", 0):
-        hooks["on_best"] = run.save_best
-        hooks["on_evaluation"] = run.save_evaluations
-    try:
-        with stop:
-            result = algorithm.train()(config, progress=None if args.progress else False,
-                                       **hooks)
-    except TrainingFailed as error:
-        kept = f"; the best network so far is in {out / 'model.pt'}" if (
-            out / "model.pt").exists() else ""
-        print(f"rlcourse train: error: {error}{kept}", file=sys.stderr)
-        return 1
-    if stop.requested:
-        run.config["stopped_early_at_step"] = last_steps
-    run.finish(result, f"{args.algo} on {args.env}")
-    steps = result.log.steps[-1] if result.log.steps else 0
-    print(f"trained {args.algo} on {args.env} for {steps}"
-          f" steps in {result.wall_s:.1f} s; mean return of the last 100 episodes "
-          f"{result.log.recent_mean():.2f}; wrote {out}")
-    if stop.requested:
-        print(f"rlcourse train: stopped by Ctrl-C at step {last_steps} of "
-              f"{config.total_steps}; the run directory {out} is complete", file=sys.stderr)
-        return 130  # the shell's code for Ctrl-C: the budget was not spent (a sweep stops too)
-    return 0
-
-
-class _StopOnCtrlC:
-    """While entered, the first Ctrl-C (SIGINT) asks the training to stop at its next report,
-    as if its budget were spent, so the run directory is written whole; a second Ctrl-C
-    interrupts at once. A process that ignores SIGINT (a background job) keeps ignoring it."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self._previous: Any = None
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        self.requested = True
-        print("rlcourse train: stopping at the next episode's end (Ctrl-C again to interrupt)",
-              file=sys.stderr)
-        signal.signal(signal.SIGINT, self._previous)
-
-    def __enter__(self) -> _StopOnCtrlC:
-        self._previous = signal.getsignal(signal.SIGINT)
-        if self._previous is not signal.SIG_IGN:
-            signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        if self._previous is not signal.SIG_IGN:
-            signal.signal(signal.SIGINT, self._previous)
 
 
 def _spaces(env_id: str) -> tuple[Any, Any]:

@@ -1,8 +1,20 @@
-"""What every trainer needs: stepping a vector env, schedules, target networks, keep-best
-evaluation, a log of updates and one way to validate a config.
+"""What every trainer needs: the settings every run has (``RunConfig``), the training session
+that owns a run's bookkeeping (``TrainingSession``), stepping a vector env, schedules, target
+networks, keep-best evaluation and a log of updates.
 
-Each algorithm file (``rlcourse/algos/*.py``) reads top to bottom as one loop; the pieces here
-are the ones that would otherwise be copied into every one of them.
+Each algorithm file (``rlcourse/algos/*.py``) reads top to bottom as its setup and then the
+numbered steps of its pseudocode; the pieces here are the ones that would otherwise be copied
+into every one of them. A trainer is written as::
+
+    with TrainingSession("dqn", config, progress, callbacks) as session:
+        stepper = session.closing(VectorStepper(envs, config.seed))
+        session.keep_best(evaluate, state, checkpoint)
+        while stepper.steps < config.total_steps:
+            ...one iteration of the algorithm...
+            if session.report(stepper.steps, stepper.log):
+                break
+        session.finish(stepper.steps, restore=q_net.load_state_dict)
+    return TrainResult(q_net, ..., **session.outcome())
 
 Gymnasium's vector environments reset a finished copy on the *next* call to ``step``
 ("next-step autoreset"): the step that ends an episode returns the episode's final observation,
@@ -15,35 +27,301 @@ the end of an episode: a truncated episode can bootstrap from its final observat
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import io
 import math
+import signal
+import sys
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field, is_dataclass
-from typing import Any
+from dataclasses import dataclass, field, fields
+from typing import Any, TypeVar
 
 import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
+from rlcourse.progress import progress_bar
 from rlcourse.runs import EpisodeLog
+from rlcourse.seeding import seed_everything
+from rlcourse.threads import torch_threads
 
-# --- validation ------------------------------------------------------------------------------
+# --- the settings of every run -----------------------------------------------------------------
 
 
 def check_settings(config: Any, checks: Iterable[tuple[bool, str]]) -> None:
-    """Raise ``ValueError`` with the first message whose condition is false.
+    """Raise a one-line ``ValueError`` with the first message whose condition is false.
 
-    Every algorithm's ``Config.validate`` is a list of ``(condition, message)`` pairs handed to
-    this function; the error also shows the settings, so the user sees what they passed.
+    A message starts with the setting it is about (``"total_steps must be positive"``); the
+    error adds the value that was given (``... (got total_steps=-5)``).
     """
     for ok, message in checks:
         if not ok:
-            settings = asdict(config) if is_dataclass(config) else config
-            raise ValueError(f"{message} (got {settings})")
+            name = message.split()[0] if message else ""
+            given = (f" (got {name}={getattr(config, name)!r})"
+                     if name.isidentifier() and hasattr(config, name) else "")
+            raise ValueError(f"{message}{given}")
+
+
+@dataclass
+class RunConfig:
+    """What every algorithm's hyperparameters have; each ``XConfig`` derives from it.
+
+    The checks of these settings are here, once (``validate``); an algorithm adds its own in
+    ``checks``. Every error is one line that names the setting and what is accepted.
+    """
+
+    env_id: str = "CartPole-v1"
+    """A Gymnasium environment id (the course's own are ``rlcourse/...``)."""
+    seed: int = 0
+    """Seeds Python, NumPy, torch and the environments: the same seed, the same run."""
+    total_steps: int = 100_000
+    """Environment steps to train for, over all copies."""
+    eval_interval: int = 0
+    """Every this many steps (and at the end), evaluate the greedy policy and keep the best
+    network; 0 = no evaluation, the last network is returned."""
+    eval_episodes: int = 10
+    """Episodes per evaluation during training."""
+    eval_seed: int = 1_000_000
+    """Evaluation episode ``i`` is seeded ``eval_seed + i``, the same each time, so that
+    networks are compared on the same episodes; away from the seeds a final test uses."""
+    stop_return: float = math.inf
+    """Stop once a greedy evaluation's mean reaches this (inf: never). The earliest of tied
+    evaluations is kept anyway, so at the task's best score this only saves time."""
+    torch_threads: int = 1
+    """Threads torch may use while training: small networks gain nothing from more but pay
+    for their synchronisation."""
+    init_from: str = ""
+    """A run directory (or its ``model.pt``) of an agent of the same algorithm whose networks
+    this run starts from (a curriculum); empty: a random initialisation."""
+
+    def checks(self) -> list[tuple[bool, str]]:
+        """The algorithm's own ``(condition, message)`` pairs (none here)."""
+        return []
+
+    def validate(self) -> None:
+        """Raise a one-line ``ValueError`` naming the first setting that is out of range."""
+        check_settings(self, [
+            (isinstance(self.env_id, str) and bool(self.env_id),
+             "env_id must name an environment, e.g. CartPole-v1"),
+            (isinstance(self.seed, int) and self.seed >= 0,
+             "seed must be a non-negative integer"),
+            (self.total_steps > 0, "total_steps must be positive"),
+            (self.eval_interval >= 0, "eval_interval must be non-negative (0 = none)"),
+            (self.eval_episodes >= 1, "eval_episodes must be at least 1"),
+            (self.eval_seed >= 0, "eval_seed must be non-negative"),
+            (not math.isnan(self.stop_return), "stop_return must be a number (inf: never)"),
+            (self.torch_threads >= 1, "torch_threads must be at least 1"),
+            *self.checks(),
+        ])
+
+
+def setting_names(config_type: type) -> list[str]:
+    """The names of a config dataclass's settings, in order."""
+    return [f.name for f in fields(config_type)]
+
+
+# --- the training session ----------------------------------------------------------------------
+
+
+@dataclass
+class Callbacks:
+    """The runtime hooks of a training (what watches it; the teaching hooks that change the
+    algorithm, such as ``update_fn`` or ``loss_fn``, are arguments of ``train`` itself).
+
+    Attributes:
+        on_episodes: called as ``on_episodes(steps, log)`` whenever episodes have finished
+            since the last report; return True to stop (the CLI writes ``metrics.csv`` here).
+        on_best: called as ``on_best(steps, checkpoint)`` at every new best evaluation (the
+            CLI writes ``model.pt``, so a run that is stopped keeps its best network).
+        on_evaluation: called after every evaluation with the list of all so far
+            (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
+        stop_on_interrupt: while training, the first Ctrl-C asks the run to stop at its next
+            report, as if its budget were spent (the result's ``stopped_early_at_step`` says
+            where); a second Ctrl-C interrupts at once.
+    """
+
+    on_episodes: Callable[[int, EpisodeLog], bool] | None = None
+    on_best: Callable[[int, dict[str, Any]], None] | None = None
+    on_evaluation: Callable[[list[dict[str, float]]], None] | None = None
+    stop_on_interrupt: bool = False
+
+
+class StopOnInterrupt:
+    """While entered, the first Ctrl-C (SIGINT) sets ``requested`` instead of raising, so a
+    training stops at its next report with its run written whole; a second Ctrl-C interrupts
+    at once. A process that ignores SIGINT (a background job) keeps ignoring it, and outside
+    the main thread (where signals cannot be handled) it does nothing."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: Any = None
+        self._installed = False
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.requested = True
+        print("rlcourse train: stopping at the next episode's end (Ctrl-C again to interrupt)",
+              file=sys.stderr)
+        signal.signal(signal.SIGINT, self._previous)
+
+    def __enter__(self) -> StopOnInterrupt:
+        try:
+            self._previous = signal.getsignal(signal.SIGINT)
+            if self._previous is not signal.SIG_IGN:
+                signal.signal(signal.SIGINT, self._handle)
+                self._installed = True
+        except ValueError:  # not the main thread
+            pass
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._installed:
+            signal.signal(signal.SIGINT, self._previous)
+            self._installed = False
+
+
+Closable = TypeVar("Closable")
+
+
+class TrainingSession:
+    """What every trainer shares, owned in one place: validating the config, torch's threads,
+    seeding, the progress bar, keep-best evaluation, the callbacks, Ctrl-C and
+    ``stop_return``, restoring the best network and the common fields of the result.
+
+    Used as a context manager around a trainer's loop (see this module's docstring). Entering
+    validates ``config``, sets ``torch.set_num_threads(config.torch_threads)`` and seeds
+    Python, NumPy and torch with ``config.seed``; leaving closes what ``closing`` registered,
+    the progress bar and the thread setting, whatever happened.
+
+    Args:
+        label: the progress bar's title (``"dqn CartPole-v1"``).
+        config: the run's settings, a ``RunConfig``.
+        progress: show a progress bar (None: only in notebooks and terminals).
+        callbacks: the runtime hooks (``Callbacks``; None: none).
+    """
+
+    def __init__(self, label: str, config: RunConfig, progress: bool | None = None,
+                 callbacks: Callbacks | None = None) -> None:
+        if callbacks is not None and not isinstance(callbacks, Callbacks):
+            raise TypeError("callbacks must be an rlcourse.training.Callbacks, got "
+                            f"{type(callbacks).__name__}")
+        self.label, self.config, self.progress = label, config, progress
+        self.callbacks = callbacks or Callbacks()
+        self.best = KeepBest(0, config.total_steps, evaluate=lambda: None, state=dict)
+        self.start = time.perf_counter()
+        self.stopped_early_at_step: int | None = None
+        self._reported_episodes = 0
+        self._stack = contextlib.ExitStack()
+        self._interrupt = StopOnInterrupt()
+        self.bar: Any = None
+
+    def __enter__(self) -> TrainingSession:
+        self.config.validate()
+        with self._stack as stack:
+            stack.enter_context(torch_threads(self.config.torch_threads))
+            seed_everything(self.config.seed)
+            self.bar = progress_bar(self.config.total_steps, self.label, self.progress)
+            stack.callback(self.bar.close)
+            if self.callbacks.stop_on_interrupt:
+                stack.enter_context(self._interrupt)
+            self._stack = stack.pop_all()
+        self.start = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._stack.close()
+
+    def closing(self, resource: Closable) -> Closable:
+        """Register ``resource`` (an env, a stepper) to be closed when the session ends."""
+        self._stack.callback(resource.close)  # type: ignore[attr-defined]
+        return resource
+
+    def keep_best(self, evaluate: Callable[[], Any], state: Callable[[], dict[str, Any]],
+                  checkpoint: Callable[[int, dict[str, Any]], dict[str, Any]]) -> KeepBest:
+        """Evaluate every ``config.eval_interval`` steps and keep the best network.
+
+        Args:
+            evaluate: plays ``config.eval_episodes`` greedy episodes, returns their
+                ``EvaluationResult`` (it must draw nothing from training's random streams).
+            state: the networks' current state (copied when kept).
+            checkpoint: ``checkpoint(steps, kept_state)``, the checkpoint dict that
+                ``callbacks.on_best`` receives.
+        """
+        on_best = self.callbacks.on_best
+        config = self.config
+        self.best = KeepBest(
+            config.eval_interval, config.total_steps, evaluate=evaluate, state=state,
+            on_best=None if on_best is None else (
+                lambda steps, kept: on_best(steps, checkpoint(steps, kept))),
+            stop_return=config.stop_return, on_evaluation=self.callbacks.on_evaluation)
+        return self.best
+
+    def advance(self, steps: int) -> None:
+        """Move the progress bar to ``steps`` (capped at the budget)."""
+        self.bar.update(max(min(steps, self.config.total_steps) - self.bar.n, 0))
+
+    def report(self, steps: int, log: EpisodeLog, **postfix: Any) -> bool:
+        """After an iteration: advance the bar, evaluate when one is due, hand finished
+        episodes to ``callbacks.on_episodes``. True when the run should stop: the callback
+        asked, an evaluation reached ``stop_return``, or Ctrl-C was pressed (with
+        ``stop_on_interrupt``)."""
+        self.advance(steps)
+        finished = len(log) > self._reported_episodes
+        self._reported_episodes = len(log)
+        if finished:
+            self.bar.set_postfix(mean_return=f"{log.recent_mean():.1f}", **postfix)
+        if self.best.maybe_evaluate(steps):
+            self.bar.set_postfix(greedy=f"{self.best.evaluations[-1]['mean']:.1f}",
+                                 best=f"{self.best.best_mean:.1f}")
+        asked = (finished and self.callbacks.on_episodes is not None
+                 and self.callbacks.on_episodes(steps, log))
+        if self._interrupt.requested and finished:
+            self.stopped_early_at_step = steps
+            return True
+        return bool(asked) or self.best.should_stop
+
+    def finish(self, steps: int, restore: Callable[[dict[str, Any]], Any] | None = None
+               ) -> dict[str, Any] | None:
+        """The evaluation at the end (with ``eval_interval``), then ``restore(best_state)``
+        where a network was kept; returns the kept state (None without evaluations)."""
+        best_state = self.best.finish(steps)
+        if best_state is not None and restore is not None:
+            restore(best_state)
+        return best_state
+
+    @property
+    def wall_s(self) -> float:
+        """Seconds since the session started."""
+        return time.perf_counter() - self.start
+
+    def outcome(self) -> dict[str, Any]:
+        """The fields every ``TrainResult`` has from the session: ``wall_s``,
+        ``evaluations``, ``selected_step`` and ``stopped_early_at_step``."""
+        return {"wall_s": self.wall_s, "evaluations": self.best.evaluations,
+                "selected_step": self.best.best_step,
+                "stopped_early_at_step": self.stopped_early_at_step}
+
+
+@dataclass(kw_only=True)
+class RunOutcome:
+    """The fields every algorithm's ``TrainResult`` has (``TrainingSession.outcome()``)."""
+
+    wall_s: float
+    """Seconds the training took."""
+    evaluations: list[dict[str, float]] = field(default_factory=list)
+    """``{steps, mean, std}`` of each greedy evaluation during training (empty if none)."""
+    selected_step: int | None = None
+    """The step whose network the result holds (the best evaluation's), None if the last."""
+    stopped_early_at_step: int | None = None
+    """Where Ctrl-C stopped the run (``Callbacks.stop_on_interrupt``), None if it was not."""
+
+    @property
+    def interrupted(self) -> bool:
+        """True where Ctrl-C stopped the run before its budget was spent."""
+        return self.stopped_early_at_step is not None
 
 
 # --- schedules -------------------------------------------------------------------------------

@@ -30,7 +30,7 @@ from rlcourse.evaluation import evaluate
 from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
 from rlcourse.reproduce import agent_dir
 from rlcourse.runs import open_log
-from rlcourse.training import VectorStepper
+from rlcourse.training import Callbacks, VectorStepper
 
 SMALL = {"hidden_sizes": [16], "value_hidden_sizes": [16]}
 
@@ -182,7 +182,8 @@ def test_the_kept_network_is_the_one_its_evaluation_played():
                        workers=2, learning_rate=3e-3, eval_interval=1_000, eval_episodes=3,
                        **SMALL)
     result = train(config, progress=False,
-                   on_best=lambda steps, checkpoint: kept.append((steps, checkpoint)))
+                   callbacks=Callbacks(on_best=lambda steps, checkpoint: kept.append(
+                       (steps, checkpoint))))
     scores = {e["steps"]: e["mean"] for e in result.evaluations}
     # How many evaluations set a new best varies with the workers' timing; two or more means
     # at least one network was kept while the workers were writing into the shared one.
@@ -274,7 +275,7 @@ def test_a_killed_worker_stops_the_run_and_leaves_no_process_behind():
 
     config = A3CConfig(total_steps=200_000, workers=2, **SMALL)
     with pytest.raises(WorkerError, match="a3c-worker-1 was killed by signal 9"):
-        train(config, progress=False, callback=kill_a_worker)
+        train(config, progress=False, callbacks=Callbacks(on_episodes=kill_a_worker))
     assert killed and no_workers_left()
 
 
@@ -290,7 +291,7 @@ def test_ctrl_c_stops_every_worker_and_returns_what_was_learnt():
 
     config = A3CConfig(total_steps=200_000, workers=2, **SMALL)
     try:
-        result = train(config, progress=False, callback=interrupt)
+        result = train(config, progress=False, callbacks=Callbacks(on_episodes=interrupt))
     finally:
         signal.signal(signal.SIGINT, previous)
     assert result.interrupted and 2_000 < result.log.steps[-1] < 200_000

@@ -273,17 +273,16 @@ def test_ctrl_c_stops_a_training_whose_run_directory_is_then_complete(tmp_path, 
     assert main(["evaluate", str(out), "--episodes", "2", "--json"]) == 0
 
 
-def test_every_trainer_that_evaluates_reports_each_evaluation():
-    import dataclasses
+def test_every_trainer_takes_the_runtime_callbacks_and_every_common_setting():
     import inspect
 
     from rlcourse.algos.registry import ALGORITHMS
+    from rlcourse.training import RunConfig
 
     for name, algorithm in ALGORITHMS.items():
-        fields = {field.name for field in dataclasses.fields(algorithm.config_type())}
-        hooks = inspect.signature(algorithm.train()).parameters
-        assert ("eval_interval" in fields) == ("on_evaluation" in hooks) == (
-            "on_best" in hooks), name
+        assert issubclass(algorithm.config_type(), RunConfig), name
+        parameters = list(inspect.signature(algorithm.train()).parameters)
+        assert parameters[:3] == ["config", "progress", "callbacks"], name
 
 
 @pytest.mark.parametrize("argv", [

@@ -34,7 +34,7 @@ from rlcourse.pixels import (
 )
 from rlcourse.reproduce import agent_dir, comparison
 from rlcourse.reproduce.retrain import earlier_stages
-from rlcourse.training import linear_schedule, soft_update
+from rlcourse.training import Callbacks, linear_schedule, soft_update
 
 AGENTS = Path(__file__).resolve().parents[1] / "notebooks" / "agents"
 
@@ -183,8 +183,8 @@ def test_evaluation_during_training_keeps_the_best_network_and_changes_nothing_e
     plain = train(short_config(total_steps=3_000), progress=False)
     saved = []
     evaluated = train(short_config(total_steps=3_000, eval_interval=1_000, eval_episodes=3),
-                      progress=False, on_best=lambda steps, checkpoint: saved.append(
-                          (steps, checkpoint)))
+                      progress=False, callbacks=Callbacks(
+                          on_best=lambda steps, checkpoint: saved.append((steps, checkpoint))))
     # The evaluations draw from none of training's random streams.
     assert evaluated.log.returns == plain.log.returns
     # Every 1,000 steps (4 copies step together, so up to 3 more) and once at the end.

@@ -208,7 +208,7 @@ def test_check_settings_names_the_first_failure():
     class Settings:
         lr: float = -1.0
 
-    with pytest.raises(ValueError, match=r"lr must be positive \(got \{'lr': -1.0\}\)"):
+    with pytest.raises(ValueError, match=r"^lr must be positive \(got lr=-1.0\)$"):
         check_settings(Settings(), [(True, "fine"), (False, "lr must be positive")])
 
 

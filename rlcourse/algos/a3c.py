@@ -35,7 +35,6 @@ and returns what was learnt (the command line then saves it).
 
 from __future__ import annotations
 
-import math
 import multiprocessing as mp
 import os
 import queue as queue_module
@@ -52,28 +51,30 @@ import torch
 from torch import nn
 
 from rlcourse.advantages import generalized_advantages
-from rlcourse.algos.a2c import (
+from rlcourse.algos.a2c import a2c_loss
+from rlcourse.algos.base import TrainingFailed
+from rlcourse.algos.on_policy import (
     Rollout,
-    a2c_checkpoint,
-    a2c_loss,
+    TrainResult,
+    actor_critic_act_fn_from_checkpoint,
+    actor_critic_checkpoint,
     actor_critic_from_checkpoint,
     actor_critic_spec,
+    build_actor_critic,
     greedy_evaluation,
 )
-from rlcourse.algos.a2c import act_fn_from_checkpoint as _actor_critic_act_fn_from_checkpoint
-from rlcourse.algos.base import TrainingFailed, initial_weights
 from rlcourse.envs.vector import check_env_id, make_vector_env
 from rlcourse.evaluation import ActFn
 from rlcourse.networks import ActorCritic, ActorCriticSpec
-from rlcourse.progress import progress_bar
 from rlcourse.runs import EpisodeLog
 from rlcourse.seeding import seed_everything
 from rlcourse.training import (
-    KeepBest,
+    Callbacks,
+    RunConfig,
+    TrainingSession,
     UpdateLog,
     VectorStepper,
     annealed,
-    check_settings,
     explained_variance,
     set_learning_rate,
 )
@@ -84,11 +85,9 @@ START_METHOD = "fork"
 
 
 @dataclass
-class A3CConfig:
+class A3CConfig(RunConfig):
     """Hyperparameters of A3C (the paper's names in the notes)."""
 
-    env_id: str = "CartPole-v1"
-    seed: int = 0
     total_steps: int = 500_000
     """Environment steps to train for, over all workers (the paper's T_max)."""
     workers: int = 0
@@ -116,16 +115,6 @@ class A3CConfig:
     activation: str = "tanh"
     shared_trunk: bool = False
     init_log_std: float = 0.0
-    eval_interval: int = 0
-    """Every this many steps (and at the end), evaluate the shared network greedily and keep
-    the best; 0 = return the last one."""
-    eval_episodes: int = 10
-    eval_seed: int = 1_000_000
-    stop_return: float = math.inf
-    """Stop once a greedy evaluation's mean reaches this (inf: never)."""
-    init_from: str = ""
-    """A run directory (or its ``model.pt``) of an A3C agent whose network this run starts
-    from, e.g. the plain walker's for the hardcore course; empty: a random initialisation."""
     backend: str = "processes"
     """``processes`` (forked workers on this machine, Hogwild) or ``ray`` (Ray actors with a
     parameter server, on a local Ray instance or the cluster at ``address``)."""
@@ -133,10 +122,9 @@ class A3CConfig:
     """With ``backend="ray"``: the cluster to join (``HOST:PORT``, or ``auto``); empty starts a
     local Ray instance with one CPU per worker."""
 
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first setting that is out of range."""
-        check_settings(self, [
-            (self.total_steps > 0, "total_steps must be positive"),
+    def checks(self) -> list[tuple[bool, str]]:
+        """A3C's own settings' ranges (``RunConfig.validate`` runs them)."""
+        return [
             (self.workers >= 0, "workers must be non-negative (0 = one per core)"),
             (self.t_max >= 1, "t_max must be at least 1"),
             (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
@@ -149,16 +137,13 @@ class A3CConfig:
             (self.activation in ("tanh", "relu"), "activation must be 'tanh' or 'relu'"),
             (all(h > 0 for h in self.hidden_sizes + self.value_hidden_sizes),
              "hidden sizes must be positive"),
-            (self.eval_interval >= 0, "eval_interval must be non-negative (0 = none)"),
-            (self.eval_episodes >= 1, "eval_episodes must be at least 1"),
-            (self.seed >= 0, "seed must be non-negative"),
             (self.backend in ("processes", "ray"), "backend must be 'processes' or 'ray'"),
             (not self.address or self.backend == "ray", "address needs backend='ray'"),
-        ])
+        ]
 
     @property
     def worker_count(self) -> int:
-        """``workers``, or the number of CPU cores where it is 0."""
+        """The number of workers: ``workers``, or one per CPU core where it is 0."""
         return self.workers or os.cpu_count() or 1
 
 
@@ -380,7 +365,7 @@ def run_worker(rank: int, config: A3CConfig, spec: ActorCriticSpec, global_model
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the main process handles Ctrl-C
     update = update_fn or a3c_update
     try:
-        torch.set_num_threads(1)
+        torch.set_num_threads(config.torch_threads)
         seed_everything(config.seed + rank)
         envs = make_vector_env(config.env_id, 1)
         stepper = VectorStepper(envs, config.seed + rank, obs_dtype=np.float32)
@@ -420,47 +405,20 @@ class WorkerError(TrainingFailed):
     """A worker raised or was killed; the run was stopped."""
 
 
-@dataclass
-class TrainResult:
-    """What training returns: the shared actor-critic, its logs and its reproducible spec."""
-
-    model: ActorCritic
-    log: EpisodeLog
-    config: A3CConfig
-    spec: ActorCriticSpec
-    wall_s: float
-    updates: UpdateLog
-    evaluations: list[dict[str, float]] = field(default_factory=list)
-    selected_step: int | None = None
-    interrupted: bool = False
-    """True where Ctrl-C stopped the run early."""
-
-    def checkpoint(self) -> dict:
-        """A ``weights_only``-safe checkpoint dict (see ``rlcourse.algos.base``)."""
-        return a2c_checkpoint(self.spec, self.model.state_dict(), self.config,
-                              self.selected_step, None, algo="a3c")
-
-
-def train(config: A3CConfig, progress: bool | None = None,
-          callback: Callable[[int, EpisodeLog], bool] | None = None,
-          on_best: Callable[[int, dict], None] | None = None,
+def train(config: A3CConfig, progress: bool | None = None, callbacks: Callbacks | None = None,
           update_fn: UpdateFn | None = None,
-          optimizer_fn: OptimizerFn | None = None,
-          on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
+          optimizer_fn: OptimizerFn | None = None) -> TrainResult:
     """Train an actor-critic with ``config.worker_count`` asynchronous workers.
 
     Args:
         config: hyperparameters (validated first).
         progress: show a progress bar (None: only in notebooks and terminals).
-        callback: called as episodes arrive with ``(steps, log)``; return True to stop.
-        on_best: called with ``(steps, checkpoint)`` at every new best evaluation.
+        callbacks: the runtime hooks (``rlcourse.training.Callbacks``).
         update_fn: replaces ``a3c_update`` in every worker (a student's update); see
             ``UpdateFn``.
         optimizer_fn: ``optimizer = optimizer_fn(global_model, config)`` replaces
             ``make_shared_optimizer`` (a student's shared optimiser); its statistics must be in
             shared memory before the workers fork.
-        on_evaluation: called after every evaluation with the list of all so far
-            (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
 
     Raises:
         WorkerError: a worker raised (its traceback is in the message) or was killed.
@@ -468,24 +426,49 @@ def train(config: A3CConfig, progress: bool | None = None,
     With ``config.backend == "ray"`` the workers run as Ray actors instead
     (``rlcourse.algos.a3c_ray``); everything else is the same.
     """
-    config.validate()
     check_env_id(config.env_id)
-    context = mp.get_context(START_METHOD)
-    probe = gym.make(config.env_id)
-    observation_space, action_space = probe.observation_space, probe.action_space
-    probe.close()
-    seed_everything(config.seed)
-    spec = actor_critic_spec(observation_space, action_space, config)
-    initial_state = (initial_weights(config.init_from, "a3c", "actor_critic", spec.to_dict())
-                     if config.init_from else None)
-    if config.backend == "ray":
-        from rlcourse.algos.a3c_ray import train_on_ray
+    label = f"a3c {config.env_id} x{config.worker_count}" + (
+        " (ray)" if config.backend == "ray" else "")
+    with TrainingSession(label, config, progress, callbacks) as session:
+        probe = gym.make(config.env_id)
+        observation_space, action_space = probe.observation_space, probe.action_space
+        probe.close()
+        spec = actor_critic_spec(observation_space, action_space, config)
+        global_model = build_actor_critic(spec, config, "a3c")
+        # The workers keep writing into global_model while an evaluation plays (Hogwild), so
+        # the evaluation plays a frozen copy, and that copy is what is kept when it is the best.
+        evaluated_model = ActorCritic(spec)
 
-        return train_on_ray(config, spec, observation_space, action_space, progress, callback,
-                            on_best, update_fn, optimizer_fn, initial_state, on_evaluation)
-    global_model = ActorCritic(spec)
-    if initial_state is not None:
-        global_model.load_state_dict(initial_state)
+        def evaluate_a_copy() -> Any:
+            evaluated_model.load_state_dict(global_model.state_dict())
+            return greedy_evaluation(evaluated_model, config, observation_space, action_space)
+
+        session.keep_best(evaluate=evaluate_a_copy, state=evaluated_model.state_dict,
+                          checkpoint=lambda steps, kept: actor_critic_checkpoint(
+                              spec, kept, config, steps, None, "a3c"))
+        log, updates = EpisodeLog(), UpdateLog(every=10 * config.worker_count)
+        if config.backend == "ray":
+            from rlcourse.algos.a3c_ray import run_on_ray as run_workers
+        else:
+            run_workers = run_worker_processes
+        steps = run_workers(session, global_model, spec, log, updates, update_fn, optimizer_fn)
+        session.finish(steps, restore=global_model.load_state_dict)
+    return TrainResult(model=global_model, log=log, config=config, spec=spec, updates=updates,
+                       algo="a3c", **session.outcome())
+
+
+def run_worker_processes(session: TrainingSession, global_model: ActorCritic,
+                         spec: ActorCriticSpec, log: EpisodeLog, updates: UpdateLog,
+                         update_fn: UpdateFn | None, optimizer_fn: OptimizerFn | None) -> int:
+    """Fork ``config.worker_count`` workers that train ``global_model`` in shared memory, and
+    relay what they report (episodes into ``log``, metrics into ``updates``) to ``session``
+    until the budget is spent or the session says stop; returns the steps taken.
+
+    Raises:
+        WorkerError: a worker raised or died; every worker is stopped first.
+    """
+    config = session.config
+    context = mp.get_context(START_METHOD)
     global_model.share_memory()
     optimizer = (optimizer_fn or make_shared_optimizer)(global_model, config)
     counter, stop, messages = context.Value("q", 0), context.Event(), context.Queue()
@@ -493,28 +476,7 @@ def train(config: A3CConfig, progress: bool | None = None,
                                args=(rank, config, spec, global_model, optimizer, counter, stop,
                                      messages, update_fn))
                for rank in range(config.worker_count)]
-    # The workers keep writing into global_model while an evaluation plays (Hogwild), so the
-    # evaluation plays a frozen copy, and that copy is what is kept when it is the best.
-    evaluated_model = ActorCritic(spec)
-
-    def evaluate_a_copy() -> Any:
-        evaluated_model.load_state_dict(global_model.state_dict())
-        return greedy_evaluation(evaluated_model, config, observation_space, action_space)
-
-    keep_best = KeepBest(
-        config.eval_interval, config.total_steps, evaluate=evaluate_a_copy,
-        state=evaluated_model.state_dict,
-        on_best=None if on_best is None else (
-            lambda steps, kept: on_best(steps, a2c_checkpoint(spec, kept, config, steps, None,
-                                                              "a3c"))),
-        stop_return=config.stop_return, on_evaluation=on_evaluation)
-    log, updates = EpisodeLog(), UpdateLog(every=10 * config.worker_count)
-    start = time.perf_counter()
-    interrupted = False
     failure: str | None = None
-    bar = progress_bar(config.total_steps, f"a3c {config.env_id} x{len(workers)}", progress)
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(1)
     try:
         for worker in workers:
             worker.start()
@@ -526,9 +488,7 @@ def train(config: A3CConfig, progress: bool | None = None,
             if message is not None:
                 kind, rank, steps = message[0], message[1], message[2]
                 if kind == "episode":
-                    log.add(steps, message[3], message[4], time.perf_counter() - start, rank)
-                    if callback is not None and callback(steps, log):
-                        break
+                    log.add(steps, message[3], message[4], session.wall_s, rank)
                 elif kind == "update":
                     updates.add(steps, message[3])
                 elif kind == "error":
@@ -538,29 +498,17 @@ def train(config: A3CConfig, progress: bool | None = None,
             if dead:
                 failure = failure or _describe_death(dead[0], messages)
                 break
-            steps = min(counter.value, config.total_steps)
-            bar.update(max(steps - bar.n, 0))
-            if log.returns:
-                bar.set_postfix(mean_return=f"{log.recent_mean():.1f}")
-            if keep_best.maybe_evaluate(steps):
-                bar.set_postfix(greedy=f"{keep_best.evaluations[-1]['mean']:.1f}",
-                                best=f"{keep_best.best_mean:.1f}")
-            if keep_best.should_stop or all(w.exitcode == 0 for w in workers):
+            if (session.report(min(counter.value, config.total_steps), log)
+                    or all(w.exitcode == 0 for w in workers)):
                 break
     except KeyboardInterrupt:
-        interrupted = True
+        session.stopped_early_at_step = min(counter.value, config.total_steps)
     finally:
         stop.set()
         _stop_workers(workers)
-        bar.close()
-        torch.set_num_threads(previous_threads)
     if failure is not None:
         raise WorkerError(f"A3C stopped: {failure}")
-    best_state = keep_best.finish(min(counter.value, config.total_steps))
-    if best_state is not None:
-        global_model.load_state_dict(best_state)
-    return TrainResult(global_model, log, config, spec, time.perf_counter() - start, updates,
-                       keep_best.evaluations, keep_best.best_step, interrupted)
+    return min(counter.value, config.total_steps)
 
 
 def _describe_death(worker: Any, messages: Any) -> str:
@@ -600,7 +548,7 @@ def act_fn_from_checkpoint(checkpoint: dict[str, Any], env_id: str,
                            deterministic: bool = True) -> ActFn:
     """The trained policy as ``actions = act_fn(observations)``: the most probable action by
     default, sampled with ``deterministic=False``."""
-    return _actor_critic_act_fn_from_checkpoint(checkpoint, env_id, deterministic, algo="a3c")
+    return actor_critic_act_fn_from_checkpoint(checkpoint, env_id, deterministic, algo="a3c")
 
 
 __all__ = ["A3CConfig", "ACTION_SPACES", "DEFAULTS", "START_METHOD", "TrainResult",

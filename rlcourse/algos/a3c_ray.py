@@ -20,18 +20,15 @@ Install with ``pip install -e ".[distributed]"``.
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch
 
-from rlcourse.algos.a2c import a2c_checkpoint, greedy_evaluation
 from rlcourse.algos.a3c import (
     A3CConfig,
     OptimizerFn,
-    TrainResult,
     UpdateFn,
     WorkerError,
     a3c_update,
@@ -39,9 +36,8 @@ from rlcourse.algos.a3c import (
     make_shared_optimizer,
 )
 from rlcourse.networks import ActorCritic, ActorCriticSpec
-from rlcourse.progress import progress_bar
 from rlcourse.runs import EpisodeLog
-from rlcourse.training import KeepBest, UpdateLog, annealed, set_learning_rate
+from rlcourse.training import TrainingSession, UpdateLog, annealed, set_learning_rate
 
 
 def _require_ray() -> Any:
@@ -185,43 +181,28 @@ def _load(model: ActorCritic, parameters: list[np.ndarray]) -> None:
             parameter.copy_(torch.tensor(value))  # Ray hands over read-only arrays
 
 
-def train_on_ray(config: A3CConfig, spec: ActorCriticSpec, observation_space: Any,
-                 action_space: Any, progress: bool | None = None,
-                 callback: Callable[[int, EpisodeLog], bool] | None = None,
-                 on_best: Callable[[int, dict], None] | None = None,
-                 update_fn: UpdateFn | None = None,
-                 optimizer_fn: OptimizerFn | None = None,
-                 initial_state: dict | None = None,
-                 on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
-    """``rlcourse.algos.a3c.train`` with ``backend="ray"`` (see the module docstring);
-    ``initial_state``: the weights the server's network starts from (``config.init_from``)."""
+def run_on_ray(session: TrainingSession, global_model: ActorCritic, spec: ActorCriticSpec,
+               log: EpisodeLog, updates: UpdateLog, update_fn: UpdateFn | None,
+               optimizer_fn: OptimizerFn | None) -> int:
+    """``rlcourse.algos.a3c.run_worker_processes`` with Ray actors (see the module docstring):
+    the server's network starts from ``global_model``'s weights where ``config.init_from``
+    named them, and ``global_model`` follows the server's parameters; returns the steps
+    taken."""
     ray = _require_ray()
+    config = session.config
     started_here = not ray.is_initialized()
     if started_here:
         init_ray(config.address, config.worker_count)
     server_class = ray.remote(num_cpus=0)(ParameterServer)
     worker_class = ray.remote(num_cpus=1)(RayWorker)
+    initial_state = global_model.state_dict() if config.init_from else None
     server = server_class.remote(spec.to_dict(), config, optimizer_fn, initial_state)
     workers = [worker_class.remote(rank, spec.to_dict(), config, update_fn)
                for rank in range(config.worker_count)]
-    global_model = ActorCritic(spec)  # the driver's copy, for evaluations and the result
     initial = ray.get(server.parameters.remote())
     _load(global_model, initial)
     runs = [worker.run.remote(server, initial) for worker in workers]
-    keep_best = KeepBest(
-        config.eval_interval, config.total_steps,
-        evaluate=lambda: greedy_evaluation(global_model, config, observation_space,
-                                           action_space),
-        state=global_model.state_dict,
-        on_best=None if on_best is None else (
-            lambda steps, kept: on_best(steps, a2c_checkpoint(spec, kept, config, steps, None,
-                                                              "a3c"))),
-        stop_return=config.stop_return, on_evaluation=on_evaluation)
-    log, updates = EpisodeLog(), UpdateLog(every=10 * config.worker_count)
-    start = time.perf_counter()
-    interrupted, steps = False, 0
-    bar = progress_bar(config.total_steps, f"a3c {config.env_id} x{len(workers)} (ray)",
-                       progress)
+    steps = 0
     try:
         pending = list(runs)
         while pending:
@@ -234,26 +215,16 @@ def train_on_ray(config: A3CConfig, spec: ActorCriticSpec, observation_space: An
             steps, episodes, new_updates, parameters = ray.get(server.drain.remote())
             _load(global_model, parameters)
             for rank, step, episode_return, length in episodes:
-                log.add(step, episode_return, length, time.perf_counter() - start, rank)
+                log.add(step, episode_return, length, session.wall_s, rank)
             for step, metrics in new_updates:
                 updates.add(step, metrics)
-            bar.update(max(min(steps, config.total_steps) - bar.n, 0))
-            if log.returns:
-                bar.set_postfix(mean_return=f"{log.recent_mean():.1f}")
-            keep_best.maybe_evaluate(min(steps, config.total_steps))
-            if keep_best.should_stop or (callback is not None and episodes
-                                         and callback(steps, log)):
+            if session.report(min(steps, config.total_steps), log):
                 ray.get(server.stop.remote())
     except KeyboardInterrupt:
-        interrupted = True
+        session.stopped_early_at_step = min(steps, config.total_steps)
     finally:
-        bar.close()
         for actor in [*workers, server]:
             ray.kill(actor)
         if started_here:
             ray.shutdown()
-    best_state = keep_best.finish(min(steps, config.total_steps))
-    if best_state is not None:
-        global_model.load_state_dict(best_state)
-    return TrainResult(global_model, log, config, spec, time.perf_counter() - start, updates,
-                       keep_best.evaluations, keep_best.best_step, interrupted)
+    return min(steps, config.total_steps)

@@ -41,8 +41,6 @@ measures the bias this adds on a small MDP.
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -52,26 +50,28 @@ import torch
 from torch import nn
 
 from rlcourse.advantages import td_errors
-from rlcourse.algos.base import make_checkpoint, policy_act_fn_from_checkpoint
+from rlcourse.algos.base import initial_weights, make_checkpoint, policy_act_fn_from_checkpoint
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate, policy_act_fn
 from rlcourse.networks import Policy, PolicySpec, ValueNetwork, build_policy, mlp, policy_spec_for
-from rlcourse.progress import progress_bar
 from rlcourse.returns import batched_discounted_returns
 from rlcourse.runs import EpisodeLog
-from rlcourse.seeding import seed_everything
-from rlcourse.threads import torch_threads
-from rlcourse.training import KeepBest, UpdateLog, VectorStepper, check_settings
+from rlcourse.training import (
+    Callbacks,
+    RunConfig,
+    RunOutcome,
+    TrainingSession,
+    UpdateLog,
+    VectorStepper,
+)
 
 PSI_CHOICES = ("return", "q", "advantage", "td")
 
 
 @dataclass
-class ActorCriticConfig:
+class ActorCriticConfig(RunConfig):
     """Hyperparameters of the actor-critic family (``psi`` picks the row of the table)."""
 
-    env_id: str = "CartPole-v1"
-    seed: int = 0
     total_steps: int = 100_000
     """Environment steps to train for, over all copies (whole batches: the last may go past)."""
     psi: str = "td"
@@ -92,19 +92,11 @@ class ActorCriticConfig:
     """c_H, the weight of the entropy bonus."""
     max_grad_norm: float = 0.0
     """Clip the actor's gradient norm to this value (0 = no clipping)."""
-    eval_interval: int = 0
-    """Every this many steps (and at the end), evaluate the greedy policy and keep the best
-    network; 0 = return the last one."""
-    eval_episodes: int = 10
-    eval_seed: int = 1_000_000
-    """Evaluation episode ``i`` is seeded ``eval_seed + i``, away from the test seeds."""
-    torch_threads: int = 1
 
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first setting that is out of range."""
-        check_settings(self, [
+    def checks(self) -> list[tuple[bool, str]]:
+        """ActorCritic's own settings' ranges (``RunConfig.validate`` runs them)."""
+        return [
             (self.psi in PSI_CHOICES, f"psi must be one of {', '.join(PSI_CHOICES)}"),
-            (self.total_steps > 0, "total_steps must be positive"),
             (self.num_envs >= 1, "num_envs must be at least 1"),
             (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
             (self.actor_lr > 0 and self.critic_lr > 0, "learning rates must be positive"),
@@ -114,11 +106,7 @@ class ActorCriticConfig:
              "hidden sizes must be positive"),
             (self.ent_coef >= 0, "ent_coef must be non-negative"),
             (self.max_grad_norm >= 0, "max_grad_norm must be non-negative"),
-            (self.eval_interval >= 0, "eval_interval must be non-negative (0 = none)"),
-            (self.eval_episodes >= 1, "eval_episodes must be at least 1"),
-            (self.seed >= 0, "seed must be non-negative"),
-            (self.torch_threads >= 1, "torch_threads must be at least 1"),
-        ])
+        ]
 
 
 ACTION_SPACES = ("discrete",)
@@ -261,8 +249,8 @@ def actor_loss(log_probs: torch.Tensor, psi: torch.Tensor, entropy: torch.Tensor
 # --- training --------------------------------------------------------------------------------
 
 
-@dataclass
-class TrainResult:
+@dataclass(kw_only=True)
+class TrainResult(RunOutcome):
     """What training returns: the actor, its critics, the logs and the reproducible spec."""
 
     policy: Policy
@@ -271,10 +259,7 @@ class TrainResult:
     log: EpisodeLog
     config: ActorCriticConfig
     policy_spec: PolicySpec
-    wall_s: float
     updates: UpdateLog
-    evaluations: list[dict[str, float]] = field(default_factory=list)
-    selected_step: int | None = None
 
     def checkpoint(self) -> dict:
         """A ``weights_only``-safe checkpoint dict (see ``rlcourse.algos.base``)."""
@@ -290,26 +275,19 @@ def _checkpoint(spec: PolicySpec, state: dict, config: ActorCriticConfig,
 
 
 def train(config: ActorCriticConfig, progress: bool | None = None,
-          callback: Callable[[int, EpisodeLog], bool] | None = None,
-          on_best: Callable[[int, dict], None] | None = None,
-          on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
+          callbacks: Callbacks | None = None) -> TrainResult:
     """Train an actor-critic whose score is ``config.psi``.
 
     Args:
         config: hyperparameters (validated first).
         progress: show a progress bar (None: only in notebooks and terminals).
-        callback: called after every batch with ``(steps, log)``; return True to stop early.
-        on_best: called with ``(steps, checkpoint)`` at every new best evaluation.
-        on_evaluation: called after every evaluation with the list of all so far
-            (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
+        callbacks: the runtime hooks (``rlcourse.training.Callbacks``).
     """
-    config.validate()
-    with torch_threads(config.torch_threads):
-        seed_everything(config.seed)
-        envs = make_vector_env(config.env_id, config.num_envs)
+    label = f"actor-critic ({config.psi}) {config.env_id}"
+    with TrainingSession(label, config, progress, callbacks) as session:
+        envs = session.closing(make_vector_env(config.env_id, config.num_envs))
         observation_space, action_space = envs.single_observation_space, envs.single_action_space
         if not isinstance(action_space, gym.spaces.Discrete):
-            envs.close()
             raise ValueError(f"actor-critic needs Discrete actions, {config.env_id} has "
                              f"{action_space}")
         spec = policy_spec_for(observation_space, action_space, config.hidden_sizes,
@@ -325,56 +303,42 @@ def train(config: ActorCriticConfig, progress: bool | None = None,
         critics = {"value": value, "q": q}
         critic_optimizers = {name: torch.optim.Adam(net.parameters(), lr=config.critic_lr)
                              for name, net in critics.items() if net is not None}
-
+        if config.init_from:
+            policy.load_state_dict(initial_weights(config.init_from, "actor-critic", "policy",
+                                                   spec.to_dict()))
         stepper = VectorStepper(envs, config.seed, obs_dtype=np.float32)
-        keep_best = KeepBest(
-            config.eval_interval, config.total_steps,
+        session.keep_best(
             evaluate=lambda: _greedy_evaluation(policy, config, observation_space, action_space),
             state=policy.state_dict,
-            on_best=None if on_best is None else (
-                lambda steps, state: on_best(steps, _checkpoint(spec, state, config, steps))),
-            on_evaluation=on_evaluation)
+            checkpoint=lambda steps, state: _checkpoint(spec, state, config, steps))
         updates = UpdateLog()
-        bar = progress_bar(config.total_steps, f"actor-critic ({config.psi}) {config.env_id}",
-                           progress)
-        try:
-            while stepper.steps < config.total_steps:
-                before = stepper.steps
-                # 1. A batch of episode parts, each followed to its episode's end.
-                batch = collect_batch(stepper, policy, config.gamma)
-                # 2. The scores, from the critics as they are now.
-                psi = scores(batch, config.psi, config.gamma, value, q)
-                # 3. One step of the actor.
-                distribution = policy.distribution(batch.obs)
-                loss = actor_loss(distribution.log_prob(batch.actions), psi,
-                                  distribution.entropy(), config.ent_coef)
-                actor_optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                grad_norm = _clip(policy, config.max_grad_norm)
-                actor_optimizer.step()
-                # 4. The critics, towards one-step TD targets of the updated policy's batch.
-                metrics = {"actor_loss": loss.item(), "psi_mean": psi.mean().item(),
-                           "psi_std": psi.std().item() if len(psi) > 1 else 0.0,
-                           "entropy": distribution.entropy().mean().item(),
-                           "grad_norm": grad_norm, "batch_size": float(len(psi))}
-                for name, optimizer in critic_optimizers.items():
-                    metrics[f"{name}_loss"] = _fit_critic(batch, name, critics[name], optimizer,
-                                                          policy, config)
-                updates.add(stepper.steps, metrics)
-                bar.update(min(stepper.steps - before, max(config.total_steps - bar.n, 0)))
-                bar.set_postfix(mean_return=f"{stepper.log.recent_mean():.1f}")
-                keep_best.maybe_evaluate(stepper.steps)
-                if callback is not None and callback(stepper.steps, stepper.log):
-                    break
-            best_state = keep_best.finish(stepper.steps)
-        finally:
-            bar.close()
-            stepper.close()
-        if best_state is not None:
-            policy.load_state_dict(best_state)
-        return TrainResult(policy, value, q, stepper.log, config, spec,
-                           time.perf_counter() - stepper.start, updates, keep_best.evaluations,
-                           keep_best.best_step)
+        while stepper.steps < config.total_steps:
+            # 1. A batch of episode parts, each followed to its episode's end.
+            batch = collect_batch(stepper, policy, config.gamma)
+            # 2. The scores, from the critics as they are now.
+            psi = scores(batch, config.psi, config.gamma, value, q)
+            # 3. One step of the actor.
+            distribution = policy.distribution(batch.obs)
+            loss = actor_loss(distribution.log_prob(batch.actions), psi,
+                              distribution.entropy(), config.ent_coef)
+            actor_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = _clip(policy, config.max_grad_norm)
+            actor_optimizer.step()
+            # 4. The critics, towards one-step TD targets of the updated policy's batch.
+            metrics = {"actor_loss": loss.item(), "psi_mean": psi.mean().item(),
+                       "psi_std": psi.std().item() if len(psi) > 1 else 0.0,
+                       "entropy": distribution.entropy().mean().item(),
+                       "grad_norm": grad_norm, "batch_size": float(len(psi))}
+            for name, optimizer in critic_optimizers.items():
+                metrics[f"{name}_loss"] = _fit_critic(batch, name, critics[name], optimizer,
+                                                      policy, config)
+            updates.add(stepper.steps, metrics)
+            if session.report(stepper.steps, stepper.log):
+                break
+        session.finish(stepper.steps, restore=policy.load_state_dict)
+    return TrainResult(policy=policy, value=value, q=q, log=stepper.log, config=config,
+                       policy_spec=spec, updates=updates, **session.outcome())
 
 
 def _clip(module: nn.Module, max_norm: float) -> float:

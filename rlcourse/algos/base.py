@@ -1,13 +1,17 @@
 """The contract between the command line and an algorithm module, and the checkpoint shape.
 
-An algorithm module (``rlcourse/algos/NAME.py``) provides:
+An algorithm module (``rlcourse/algos/NAME.py``) provides (``AlgorithmModule`` below;
+``rlcourse.algos.registry.check_contract`` checks it when the registry first loads the module):
 
-* a config dataclass with ``env_id``, ``seed``, ``total_steps`` and ``validate()``;
+* a config dataclass deriving from ``rlcourse.training.RunConfig`` (so every algorithm takes
+  the same common settings: env id, seed, budget, evaluation, ``stop_return``, threads,
+  ``init_from``), with ``validate()``;
 * ``DEFAULTS``: tuned settings per environment id (anything not listed keeps the default);
 * ``ACTION_SPACES``: the kinds of action space it can act in (``"discrete"``, ``"box"``);
-* ``train(config, progress=None, **hooks) -> result``, where ``result`` satisfies
-  ``TrainResult`` (below) and the hooks include ``on_best(steps, checkpoint)`` and
-  ``on_evaluation(evaluations)`` for algorithms that keep their best network;
+* ``train(config, progress=None, callbacks=None, **teaching_hooks) -> result``, where
+  ``callbacks`` is an ``rlcourse.training.Callbacks`` (``on_episodes``, ``on_best``,
+  ``on_evaluation``, ``stop_on_interrupt``), the teaching hooks are the pieces a student's code
+  replaces (``update_fn``, ``loss_fn``, ...), and ``result`` satisfies ``TrainResult`` (below);
 * ``act_fn_from_checkpoint(checkpoint, env_id, deterministic) -> act_fn``.
 
 Every checkpoint has one shape, plain data and tensors only (``weights_only``-safe)::
@@ -26,7 +30,7 @@ import gymnasium as gym
 
 from rlcourse.evaluation import ActFn, policy_act_fn
 from rlcourse.runs import EpisodeLog
-from rlcourse.training import UpdateLog
+from rlcourse.training import Callbacks, UpdateLog
 
 ActionSpaceKind = str  # "discrete" or "box"
 
@@ -38,7 +42,8 @@ class TrainingFailed(RuntimeError):
 
 @runtime_checkable
 class TrainResult(Protocol):
-    """What ``train`` returns."""
+    """What ``train`` returns (each algorithm's ``TrainResult`` derives from
+    ``rlcourse.training.RunOutcome``)."""
 
     log: EpisodeLog
     """The finished training episodes."""
@@ -50,6 +55,8 @@ class TrainResult(Protocol):
     """``{steps, mean, std}`` of each greedy evaluation during training (empty if none)."""
     selected_step: int | None
     """The step whose network the result holds (the best evaluation's), None if the last."""
+    stopped_early_at_step: int | None
+    """Where Ctrl-C stopped the run, None if its budget was spent."""
 
     def checkpoint(self) -> dict[str, Any]:
         """The trained networks in the shape described in this module's docstring."""
@@ -62,7 +69,8 @@ class AlgorithmModule(Protocol):
     DEFAULTS: dict[str, dict[str, Any]]
     ACTION_SPACES: tuple[ActionSpaceKind, ...]
 
-    def train(self, config: Any, progress: bool | None = None, **hooks: Any) -> TrainResult:
+    def train(self, config: Any, progress: bool | None = None,
+              callbacks: Callbacks | None = None, **teaching_hooks: Any) -> TrainResult:
         """Train with the settings in ``config``."""
         ...
 

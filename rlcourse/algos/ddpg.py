@@ -43,8 +43,6 @@ One iteration, top to bottom:
 from __future__ import annotations
 
 import copy
-import math
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
@@ -58,27 +56,25 @@ from rlcourse.algos.base import initial_weights, make_checkpoint, network_entry
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate
 from rlcourse.networks import DeterministicActor, QCritic, observation_dim
-from rlcourse.progress import progress_bar
 from rlcourse.replay import ReplayBuffer, ReplaySample, valid_transitions
 from rlcourse.runs import EpisodeLog
-from rlcourse.seeding import seed_everything
-from rlcourse.threads import torch_threads
 from rlcourse.training import (
-    KeepBest,
+    Callbacks,
+    RunConfig,
+    RunOutcome,
+    TrainingSession,
     UpdateLog,
     VectorStepper,
-    check_settings,
     linear_schedule,
     soft_update,
 )
 
 
 @dataclass
-class DDPGConfig:
+class DDPGConfig(RunConfig):
     """Hyperparameters of DDPG, with TD3's switches off. Names follow Stable-Baselines3."""
 
     env_id: str = "Pendulum-v1"
-    seed: int = 0
     total_steps: int = 100_000
     """Environment steps to train for, over all copies."""
     num_envs: int = 1
@@ -123,24 +119,10 @@ class DDPGConfig:
     """TD3: the smoothing noise is clipped to this fraction of half the range."""
     actor_hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
     critic_hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
-    eval_interval: int = 0
-    """Every this many steps (and at the end), evaluate the deterministic policy and keep the
-    best actor; 0 = return the last one."""
-    eval_episodes: int = 10
-    eval_seed: int = 1_000_000
-    """Evaluation episode ``i`` is seeded ``eval_seed + i``, away from the test seeds."""
-    stop_return: float = math.inf
-    """Stop once an evaluation's mean reaches this (inf: never)."""
-    torch_threads: int = 1
-    init_from: str = ""
-    """A run directory (or its ``model.pt``) of the same algorithm whose actor, and actor
-    target, this run starts from: a curriculum. Its critics were not saved, so they start
-    fresh; see ``learning_starts`` and ``critic_warmup_steps``. "" starts from random weights."""
 
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first setting that is out of range."""
-        check_settings(self, [
-            (self.total_steps > 0, "total_steps must be positive"),
+    def checks(self) -> list[tuple[bool, str]]:
+        """DDPG's own settings' ranges (``RunConfig.validate`` runs them)."""
+        return [
             (self.num_envs >= 1, "num_envs must be at least 1"),
             (self.buffer_size >= self.batch_size, "buffer_size must be at least batch_size"),
             (self.learning_starts >= 0, "learning_starts must be non-negative"),
@@ -164,11 +146,7 @@ class DDPGConfig:
             (self.target_noise_clip >= 0, "target_noise_clip must be non-negative"),
             (all(h > 0 for h in self.actor_hidden_sizes + self.critic_hidden_sizes),
              "hidden sizes must be positive"),
-            (self.eval_interval >= 0, "eval_interval must be non-negative (0 = none)"),
-            (self.eval_episodes >= 1, "eval_episodes must be at least 1"),
-            (self.seed >= 0, "seed must be non-negative"),
-            (self.torch_threads >= 1, "torch_threads must be at least 1"),
-        ])
+        ]
 
 
 ACTION_SPACES = ("box",)
@@ -349,19 +327,16 @@ class ExplorationNoise:
 # --- training --------------------------------------------------------------------------------
 
 
-@dataclass
-class TrainResult:
+@dataclass(kw_only=True)
+class TrainResult(RunOutcome):
     """What training returns: the actor (and critics), their logs and settings."""
 
     learner: Learner
     log: EpisodeLog
     config: DDPGConfig
-    wall_s: float
     updates: UpdateLog
     gradient_steps: int
     """Critic updates made (actor updates: one every ``policy_delay``)."""
-    evaluations: list[dict[str, float]] = field(default_factory=list)
-    selected_step: int | None = None
     algo: str = "ddpg"
 
     @property
@@ -405,43 +380,47 @@ def deterministic_evaluation(actor: DeterministicActor, config: DDPGConfig) -> E
                     config.eval_seed)
 
 
-def train(config: DDPGConfig, progress: bool | None = None,
-          callback: Callable[[int, EpisodeLog], bool] | None = None,
-          on_best: Callable[[int, dict], None] | None = None,
-          update_fn: UpdateFn | None = None, algo: str = "ddpg",
-          on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
+def exploratory_actions(learner: Learner, obs: np.ndarray, steps: int, config: DDPGConfig,
+                        noise: ExplorationNoise, starting: np.ndarray,
+                        rng: np.random.Generator) -> np.ndarray:
+    """Actions ``(N, act_dim)`` for observations ``(N, obs_dim)``: uniform in the bounds for
+    the first ``learning_starts`` steps (unless the actor was loaded by ``init_from``), then
+    ``clip(mu_theta(s) + noise, low, high)`` with the noise's scale on its schedule."""
+    low, high = learner.actor.low.numpy(), learner.actor.high.numpy()
+    if steps < config.learning_starts and not config.init_from:
+        return rng.uniform(low, high, size=(len(obs), len(low)))
+    if config.exploration_final_sigma is not None:
+        noise.set_sigma(linear_schedule(steps, config.total_steps, config.exploration_sigma,
+                                        config.exploration_final_sigma,
+                                        config.exploration_fraction))
+    with torch.no_grad():
+        actions = learner.actor(torch.from_numpy(obs)).numpy()
+    return np.clip(actions + noise.sample(starting), low, high)
+
+
+def train(config: DDPGConfig, progress: bool | None = None, callbacks: Callbacks | None = None,
+          update_fn: UpdateFn | None = None, algo: str = "ddpg") -> TrainResult:
     """Train a deterministic actor with DDPG (TD3 with its switches on: ``rlcourse.algos.td3``).
 
     Args:
         config: hyperparameters (validated first).
         progress: show a progress bar (None: only in notebooks and terminals).
-        callback: called whenever episodes finish with ``(steps, log)``; return True to stop.
-        on_best: called with ``(steps, checkpoint)`` at every new best evaluation.
+        callbacks: the runtime hooks (``rlcourse.training.Callbacks``).
         update_fn: replaces ``ddpg_update`` (a student's update step); see ``UpdateFn``.
         algo: the name written into the checkpoint (``ddpg`` or ``td3``).
-        on_evaluation: called after every evaluation with the list of all so far
-            (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
     """
-    config.validate()
     update = update_fn or ddpg_update
-    with torch_threads(config.torch_threads):
-        seed_everything(config.seed)
+    with TrainingSession(f"{algo} {config.env_id}", config, progress, callbacks) as session:
         rng = np.random.default_rng(config.seed)
-        envs = make_vector_env(config.env_id, config.num_envs)
+        envs = session.closing(make_vector_env(config.env_id, config.num_envs))
         action_space = envs.single_action_space
         if not (isinstance(action_space, gym.spaces.Box) and len(action_space.shape) == 1):
-            envs.close()
             raise ValueError(f"{algo} needs a 1-D Box action space, got {action_space}")
         low, high = action_space.low.astype(np.float32), action_space.high.astype(np.float32)
         obs_dim = observation_dim(envs.single_observation_space)
         learner = Learner(obs_dim, low, high, config)
         if config.init_from:
-            try:
-                state = initial_weights(config.init_from, algo, "actor",
-                                        actor_spec(learner, config))
-            except (OSError, ValueError):
-                envs.close()
-                raise
+            state = initial_weights(config.init_from, algo, "actor", actor_spec(learner, config))
             learner.actor.load_state_dict(state)
             learner.actor_target.load_state_dict(state)
         actor_optimizer = torch.optim.Adam(learner.actor.parameters(),
@@ -454,83 +433,52 @@ def train(config: DDPGConfig, progress: bool | None = None,
         noise = ExplorationNoise(config.exploration_noise, config.exploration_sigma,
                                  config.ou_theta, (high - low) / 2, config.num_envs, rng)
         stepper = VectorStepper(envs, config.seed, obs_dtype=np.float32)
-        keep_best = KeepBest(
-            config.eval_interval, config.total_steps,
-            evaluate=lambda: deterministic_evaluation(learner.actor, config),
-            state=learner.actor.state_dict,
-            on_best=None if on_best is None else (
-                lambda steps, state: on_best(steps, actor_checkpoint(learner, state, config,
-                                                                     steps, algo))),
-            stop_return=config.stop_return, on_evaluation=on_evaluation)
+        session.keep_best(evaluate=lambda: deterministic_evaluation(learner.actor, config),
+                          state=learner.actor.state_dict,
+                          checkpoint=lambda steps, state: actor_checkpoint(learner, state, config,
+                                                                           steps, algo))
         updates = UpdateLog(every=100)
         critic_updates = steps_since_round = 0
         starting = np.ones(config.num_envs, dtype=bool)
 
-        bar = progress_bar(config.total_steps, f"{algo} {config.env_id}", progress)
-        try:
-            while stepper.steps < config.total_steps:
-                # 1. Act: uniformly at first, then mu(s) plus exploration noise, in the bounds.
-                obs = stepper.obs.reshape(config.num_envs, -1)
-                if stepper.steps < config.learning_starts and not config.init_from:
-                    actions = rng.uniform(low, high, size=(config.num_envs, len(low)))
-                else:
-                    if config.exploration_final_sigma is not None:
-                        noise.set_sigma(linear_schedule(
-                            stepper.steps, config.total_steps, config.exploration_sigma,
-                            config.exploration_final_sigma, config.exploration_fraction))
-                    with torch.no_grad():
-                        actions = learner.actor(torch.from_numpy(obs)).numpy()
-                    actions = np.clip(actions + noise.sample(starting), low, high)
-                step = stepper.step(actions.astype(np.float32))
-                if step.valid.any():
-                    transitions = valid_transitions(step)
-                    count = len(transitions)  # the memory holds flat observations
-                    replay.add(replace(transitions, obs=transitions.obs.reshape(count, -1),
-                                       next_obs=transitions.next_obs.reshape(count, -1)))
-                starting = ~step.valid | step.ended  # an env that just reset starts anew
-                new_steps = int(step.valid.sum())
-                steps_since_round += new_steps
+        while stepper.steps < config.total_steps:
+            # 1. Act: uniformly at first, then mu(s) plus exploration noise, in the bounds.
+            obs = stepper.obs.reshape(config.num_envs, -1)
+            actions = exploratory_actions(learner, obs, stepper.steps, config, noise, starting,
+                                          rng)
+            step = stepper.step(actions.astype(np.float32))
+            if step.valid.any():
+                transitions = valid_transitions(step)
+                count = len(transitions)  # the memory holds flat observations
+                replay.add(replace(transitions, obs=transitions.obs.reshape(count, -1),
+                                   next_obs=transitions.next_obs.reshape(count, -1)))
+            starting = ~step.valid | step.ended  # an env that just reset starts anew
+            steps_since_round += int(step.valid.sum())
 
-                # 2. Learn: critic every time, actor and targets every policy_delay-th time
-                # (during the critics' warm-up only their targets, and not the actor, move).
-                if stepper.steps >= max(config.learning_starts, config.batch_size):
-                    warming_up = (stepper.steps
-                                  < config.learning_starts + config.critic_warmup_steps)
-                    while steps_since_round >= config.train_freq:
-                        steps_since_round -= config.train_freq
-                        for _ in range(config.gradient_steps):
-                            critic_updates += 1
-                            delayed_turn = critic_updates % config.policy_delay == 0
-                            metrics = update(replay.sample(config.batch_size), learner,
-                                             actor_optimizer, critic_optimizer, config,
-                                             delayed_turn and not warming_up)
-                            if warming_up and delayed_turn:
-                                soft_update(learner.critic_targets, learner.critics,
-                                            config.tau)
-                            updates.add(stepper.steps, metrics)
-                else:
-                    steps_since_round = 0
+            # 2. Learn: critic every time, actor and targets every policy_delay-th time
+            # (during the critics' warm-up only their targets, and not the actor, move).
+            if stepper.steps >= max(config.learning_starts, config.batch_size):
+                warming_up = stepper.steps < config.learning_starts + config.critic_warmup_steps
+                while steps_since_round >= config.train_freq:
+                    steps_since_round -= config.train_freq
+                    for _ in range(config.gradient_steps):
+                        critic_updates += 1
+                        delayed_turn = critic_updates % config.policy_delay == 0
+                        metrics = update(replay.sample(config.batch_size), learner,
+                                         actor_optimizer, critic_optimizer, config,
+                                         delayed_turn and not warming_up)
+                        if warming_up and delayed_turn:
+                            soft_update(learner.critic_targets, learner.critics, config.tau)
+                        updates.add(stepper.steps, metrics)
+            else:
+                steps_since_round = 0
 
-                # 3. Report, and now and then evaluate the deterministic policy.
-                bar.update(min(new_steps, max(config.total_steps - bar.n, 0)))
-                if step.ended.any():
-                    bar.set_postfix(mean_return=f"{stepper.log.recent_mean():.1f}")
-                if keep_best.maybe_evaluate(stepper.steps):
-                    bar.set_postfix(greedy=f"{keep_best.evaluations[-1]['mean']:.1f}",
-                                    best=f"{keep_best.best_mean:.1f}")
-                asked_to_stop = (step.ended.any() and callback is not None
-                                 and callback(stepper.steps, stepper.log))
-                if asked_to_stop or keep_best.should_stop:
-                    break
-            best_state = keep_best.finish(stepper.steps)
-        finally:
-            bar.close()
-            stepper.close()
-        if best_state is not None:
-            learner.actor.load_state_dict(best_state)
-        return TrainResult(learner, stepper.log, config, time.perf_counter() - stepper.start,
-                           updates, critic_updates, keep_best.evaluations, keep_best.best_step,
-                           algo)
+            # 3. Report, and now and then evaluate the deterministic policy.
+            if session.report(stepper.steps, stepper.log):
+                break
+        session.finish(stepper.steps, restore=learner.actor.load_state_dict)
+    return TrainResult(learner=learner, log=stepper.log, config=config, updates=updates,
+                       gradient_steps=critic_updates, algo=algo, **session.outcome())
 
 
 # --- rebuilding a trained agent --------------------------------------------------------------

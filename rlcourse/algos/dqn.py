@@ -44,8 +44,6 @@ reset-only steps are not transitions, so they are neither stored nor counted.
 from __future__ import annotations
 
 import copy
-import math
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -60,7 +58,6 @@ from rlcourse.algos.base import initial_weights, make_checkpoint, network_entry
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate
 from rlcourse.networks import QNetwork, q_network_spec_for
-from rlcourse.progress import progress_bar
 from rlcourse.replay import (
     FrameStackReplay,
     NStepAccumulator,
@@ -69,14 +66,14 @@ from rlcourse.replay import (
     valid_transitions,
 )
 from rlcourse.runs import EpisodeLog
-from rlcourse.seeding import seed_everything
-from rlcourse.threads import torch_threads
 from rlcourse.training import (
-    KeepBest,
+    Callbacks,
+    RunConfig,
+    RunOutcome,
+    TrainingSession,
     UpdateLog,
     VectorStepper,
     annealed,
-    check_settings,
     linear_schedule,
     set_learning_rate,
     soft_update,
@@ -84,7 +81,7 @@ from rlcourse.training import (
 
 
 @dataclass
-class DQNConfig:
+class DQNConfig(RunConfig):
     """Hyperparameters of DQN.
 
     Names follow Stable-Baselines3, with the paper's name in the field's note. The defaults are
@@ -93,8 +90,6 @@ class DQNConfig:
     holds what is tuned per environment.
     """
 
-    env_id: str = "CartPole-v1"
-    seed: int = 0
     total_steps: int = 100_000
     """Environment steps to train for, over all copies."""
     num_envs: int = 1
@@ -132,29 +127,10 @@ class DQNConfig:
     n_step: int = 1
     anneal_lr: bool = False
     """Decay the learning rate linearly to 0 over ``total_steps`` (settles the final Q)."""
-    torch_threads: int = 1
-    """Threads torch may use while training (see ``ReinforceConfig.torch_threads``; a
-    convolutional network on pixels may gain from 2)."""
-    eval_interval: int = 0
-    """Every this many steps (and at the end), evaluate the greedy policy; training then
-    returns the best network evaluated, not the last. 0 = no evaluation, the last network."""
-    eval_episodes: int = 10
-    """Episodes per evaluation during training."""
-    eval_seed: int = 1_000_000
-    """Evaluation episode ``i`` is seeded ``eval_seed + i``, the same each time, so that
-    networks are compared on the same episodes; away from the seeds a final test uses."""
-    stop_return: float = math.inf
-    """Stop once a greedy evaluation's mean reaches this (inf: never). The earliest of tied
-    evaluations is kept anyway, so at the task's best score this only saves time."""
-    init_from: str = ""
-    """A run directory (or its ``model.pt``) of a DQN agent whose Q-network this run starts
-    from (the target network too), e.g. the plain walker's for the hardcore course; empty: a
-    random initialisation. The replay memory starts empty either way."""
 
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first setting that is out of range."""
-        checks = [
-            (self.total_steps > 0, "total_steps must be positive"),
+    def checks(self) -> list[tuple[bool, str]]:
+        """DQN's own settings' ranges (``RunConfig.validate`` runs them)."""
+        return [
             (self.num_envs >= 1, "num_envs must be at least 1"),
             (self.learning_rate > 0, "learning_rate must be positive"),
             (self.adam_eps > 0, "adam_eps must be positive"),
@@ -177,13 +153,7 @@ class DQNConfig:
             (len(self.hidden_sizes) >= 1 and all(h > 0 for h in self.hidden_sizes),
              "hidden_sizes must list at least one positive width"),
             (self.n_step >= 1, "n_step must be at least 1"),
-            (self.seed >= 0, "seed must be non-negative"),
-            (self.torch_threads >= 1, "torch_threads must be at least 1"),
-            (self.eval_interval >= 0, "eval_interval must be non-negative (0 = none)"),
-            (self.eval_episodes >= 1, "eval_episodes must be at least 1"),
-            (self.eval_seed >= 0, "eval_seed must be non-negative"),
         ]
-        check_settings(self, checks)
 
 
 ACTION_SPACES = ("discrete",)
@@ -459,19 +429,14 @@ def dqn_update(replay: ReplayMemory, q_net: QNetwork, target_net: QNetwork,
 # --- training ------------------------------------------------------------------------------
 
 
-@dataclass
-class TrainResult:
+@dataclass(kw_only=True)
+class TrainResult(RunOutcome):
     """What training returns: the online Q-network, its logs and its reproducible spec."""
 
     q_net: QNetwork
     log: EpisodeLog
     config: DQNConfig
     network_spec: dict[str, Any]
-    wall_s: float
-    evaluations: list[dict[str, float]] = field(default_factory=list)
-    """With ``config.eval_interval``: ``{steps, mean, std}`` of each greedy evaluation."""
-    selected_step: int | None = None
-    """The step whose network ``q_net`` is (the best evaluation's), None without evaluation."""
     updates: UpdateLog = field(default_factory=UpdateLog)
     """The mean loss, Q and gradient norm of every 100 gradient steps."""
 
@@ -494,12 +459,8 @@ def greedy_evaluation(q_net: QNetwork, config: DQNConfig) -> EvaluationResult:
                     config.eval_seed)
 
 
-def train(config: DQNConfig, progress: bool | None = None,
-          callback: Callable[[int, EpisodeLog], bool] | None = None,
-          target_fn: TargetFn | None = None,
-          on_best: Callable[[int, dict], None] | None = None,
-          update_fn: UpdateFn | None = None,
-          on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
+def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks | None = None,
+          target_fn: TargetFn | None = None, update_fn: UpdateFn | None = None) -> TrainResult:
     """Train a Q-network with DQN (and its Double / Dueling / n-step options).
 
     With ``config.eval_interval``, the greedy policy ``argmax_a Q_theta(s, a)`` is evaluated
@@ -509,40 +470,29 @@ def train(config: DQNConfig, progress: bool | None = None,
     Args:
         config: hyperparameters (validated first).
         progress: show a progress bar (None: only in notebooks and terminals).
-        callback: called whenever episodes finish with ``(steps, log)``; return True to stop.
+        callbacks: the runtime hooks (``rlcourse.training.Callbacks``).
         target_fn: ``targets (B,) = target_fn(rewards, next_q_target, next_q_online,
             terminated, n_steps, gamma)`` replaces ``bootstrapped_target`` (an exercise plugs a
             student's target in here); see ``TargetFn``. Called without gradients.
-        on_best: called with ``(steps, checkpoint)`` whenever an evaluation finds a new best
-            network (the CLI writes it to disk, so a long run that is stopped loses nothing).
         update_fn: replaces ``dqn_update`` (a student's whole update step); see ``UpdateFn``.
-        on_evaluation: called after every evaluation with the list of all so far
-            (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
     """
-    config.validate()
     if update_fn is not None and target_fn is not None:
         raise ValueError("pass update_fn or target_fn, not both: update_fn computes its own "
                          "targets")
     update = update_fn or (lambda *args: dqn_update(*args, target_fn=target_fn))
-    with torch_threads(config.torch_threads):
-        seed_everything(config.seed)
+    with TrainingSession(f"dqn {config.env_id}", config, progress, callbacks) as session:
         rng = np.random.default_rng(config.seed)
-        envs = make_vector_env(config.env_id, config.num_envs)
+        envs = session.closing(make_vector_env(config.env_id, config.num_envs))
         spec = q_network_spec_for(envs.single_observation_space, envs.single_action_space,
                                   config.hidden_sizes, config.dueling)
         pixels = spec["kind"] == "conv"
         if pixels and (config.num_envs != 1 or config.n_step != 1):
-            envs.close()
             raise ValueError("pixel input uses the frame-stack replay memory, which takes one "
                              f"environment and 1-step targets (got num_envs={config.num_envs}, "
                              f"n_step={config.n_step})")
         q_net = QNetwork(spec)
         if config.init_from:
-            try:
-                q_net.load_state_dict(initial_weights(config.init_from, "dqn", "q", spec))
-            except (OSError, ValueError):
-                envs.close()
-                raise
+            q_net.load_state_dict(initial_weights(config.init_from, "dqn", "q", spec))
         target_net = copy.deepcopy(q_net).requires_grad_(False)
         # fused: one kernel for the whole parameter update, measurably faster for small nets.
         optimizer = torch.optim.Adam(q_net.parameters(), lr=config.learning_rate,
@@ -551,74 +501,53 @@ def train(config: DQNConfig, progress: bool | None = None,
         n_step = (NStepAccumulator(config.n_step, config.gamma, config.num_envs)
                   if config.n_step > 1 else None)
         stepper = VectorStepper(envs, config.seed, obs_dtype=None if pixels else np.float32)
-        keep_best = KeepBest(
-            config.eval_interval, config.total_steps,
-            evaluate=lambda: greedy_evaluation(q_net, config), state=q_net.state_dict,
-            on_best=None if on_best is None else (
-                lambda steps, state: on_best(steps, dqn_checkpoint(spec, state, config, steps))),
-            stop_return=config.stop_return, on_evaluation=on_evaluation)
+        session.keep_best(evaluate=lambda: greedy_evaluation(q_net, config),
+                          state=q_net.state_dict,
+                          checkpoint=lambda steps, state: dqn_checkpoint(spec, state, config,
+                                                                         steps))
         updates = UpdateLog(every=100)
         steps_since_round = steps_since_sync = 0
 
-        bar = progress_bar(config.total_steps, f"dqn {config.env_id}", progress)
-        try:
-            while stepper.steps < config.total_steps:
-                # 1. Act epsilon-greedily and remember the transitions.
-                epsilon = linear_schedule(stepper.steps, config.total_steps,
-                                          config.exploration_initial_eps,
-                                          config.exploration_final_eps,
-                                          config.exploration_fraction)
-                actions = epsilon_greedy(q_net, stepper.obs, epsilon, spec["num_actions"], rng)
-                step = stepper.step(actions)
-                if n_step is not None:
-                    step_transitions = n_step.add(step)
-                    if step_transitions is not None:
-                        replay.add(step_transitions)
-                elif step.valid.any():
-                    replay.add(valid_transitions(step))
-                new_steps = int(step.valid.sum())
-                steps_since_round += new_steps
-                steps_since_sync += new_steps
+        while stepper.steps < config.total_steps:
+            # 1. Act epsilon-greedily and remember the transitions.
+            epsilon = linear_schedule(stepper.steps, config.total_steps,
+                                      config.exploration_initial_eps,
+                                      config.exploration_final_eps, config.exploration_fraction)
+            actions = epsilon_greedy(q_net, stepper.obs, epsilon, spec["num_actions"], rng)
+            step = stepper.step(actions)
+            if n_step is not None:
+                step_transitions = n_step.add(step)
+                if step_transitions is not None:
+                    replay.add(step_transitions)
+            elif step.valid.any():
+                replay.add(valid_transitions(step))
+            new_steps = int(step.valid.sum())
+            steps_since_round += new_steps
+            steps_since_sync += new_steps
 
-                # 2. Learn: gradient steps every train_freq environment steps after warm-up.
-                if stepper.steps >= config.learning_starts:
-                    if config.anneal_lr:
-                        set_learning_rate(optimizer, annealed(config.learning_rate,
-                                                              stepper.steps,
-                                                              config.total_steps))
-                    while steps_since_round >= config.train_freq:
-                        steps_since_round -= config.train_freq
-                        for _ in range(config.gradient_steps):
-                            metrics = update(replay, q_net, target_net, optimizer, config)
-                            updates.add(stepper.steps, metrics)
-                else:
-                    steps_since_round = 0  # the first round comes train_freq steps after it
-                # 3. Hard target updates every C steps (soft ones are part of the update).
-                if config.tau == 1.0 and steps_since_sync >= config.target_update_interval:
-                    steps_since_sync = 0
-                    target_net.load_state_dict(q_net.state_dict())
+            # 2. Learn: gradient steps every train_freq environment steps after warm-up.
+            if stepper.steps >= config.learning_starts:
+                if config.anneal_lr:
+                    set_learning_rate(optimizer, annealed(config.learning_rate, stepper.steps,
+                                                          config.total_steps))
+                while steps_since_round >= config.train_freq:
+                    steps_since_round -= config.train_freq
+                    for _ in range(config.gradient_steps):
+                        updates.add(stepper.steps,
+                                    update(replay, q_net, target_net, optimizer, config))
+            else:
+                steps_since_round = 0  # the first round comes train_freq steps after it
+            # 3. Hard target updates every C steps (soft ones are part of the update).
+            if config.tau == 1.0 and steps_since_sync >= config.target_update_interval:
+                steps_since_sync = 0
+                target_net.load_state_dict(q_net.state_dict())
 
-                # 4. Report, and now and then evaluate the greedy policy.
-                bar.update(min(new_steps, max(config.total_steps - bar.n, 0)))
-                if step.ended.any():
-                    bar.set_postfix(mean_return=f"{stepper.log.recent_mean():.1f}",
-                                    eps=f"{epsilon:.2f}")
-                if keep_best.maybe_evaluate(stepper.steps):
-                    bar.set_postfix(greedy=f"{keep_best.evaluations[-1]['mean']:.1f}",
-                                    best=f"{keep_best.best_mean:.1f}")
-                asked_to_stop = (step.ended.any() and callback is not None
-                                 and callback(stepper.steps, stepper.log))
-                if asked_to_stop or keep_best.should_stop:
-                    break
-            best_state = keep_best.finish(stepper.steps)
-        finally:
-            bar.close()
-            stepper.close()
-        if best_state is not None:
-            q_net.load_state_dict(best_state)
-        return TrainResult(q_net, stepper.log, config, spec,
-                           time.perf_counter() - stepper.start, keep_best.evaluations,
-                           keep_best.best_step, updates)
+            # 4. Report, and now and then evaluate the greedy policy.
+            if session.report(stepper.steps, stepper.log, eps=f"{epsilon:.2f}"):
+                break
+        session.finish(stepper.steps, restore=q_net.load_state_dict)
+    return TrainResult(q_net=q_net, log=stepper.log, config=config, network_spec=spec,
+                       updates=updates, **session.outcome())
 
 
 def _replay_memory(config: DQNConfig, spec: dict[str, Any], seed: int) -> ReplayMemory:

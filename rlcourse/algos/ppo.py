@@ -30,8 +30,6 @@ One iteration, top to bottom:
 
 from __future__ import annotations
 
-import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -41,29 +39,28 @@ import torch
 from torch import nn
 
 from rlcourse.advantages import generalized_advantages
-from rlcourse.algos.a2c import (
+from rlcourse.algos.on_policy import (
     Rollout,
     TrainResult,
+    actor_critic_act_fn_from_checkpoint,
     actor_critic_from_checkpoint,
     actor_critic_spec,
+    build_actor_critic,
     collect_rollout,
     keep_best_actor_critic,
 )
-from rlcourse.algos.a2c import act_fn_from_checkpoint as _actor_critic_act_fn_from_checkpoint
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn
 from rlcourse.networks import ActorCritic
-from rlcourse.progress import progress_bar
-from rlcourse.runs import EpisodeLog
-from rlcourse.seeding import seed_everything
-from rlcourse.threads import torch_threads
 from rlcourse.training import (
+    Callbacks,
     RewardScaler,
+    RunConfig,
     RunningMeanStd,
+    TrainingSession,
     UpdateLog,
     VectorStepper,
     annealed,
-    check_settings,
     explained_variance,
     set_learning_rate,
 )
@@ -74,11 +71,9 @@ __all__ = ["PPOConfig", "DEFAULTS", "ACTION_SPACES", "clipped_surrogate_loss",
 
 
 @dataclass
-class PPOConfig:
+class PPOConfig(RunConfig):
     """Hyperparameters of PPO. Names follow Stable-Baselines3 (the paper's in the notes)."""
 
-    env_id: str = "CartPole-v1"
-    seed: int = 0
     total_steps: int = 1_000_000
     """Environment steps to train for, over all copies."""
     num_envs: int = 8
@@ -124,20 +119,10 @@ class PPOConfig:
     """Scale rewards by a running standard deviation of the discounted return."""
     anneal_lr: bool = False
     """Decay the learning rate linearly to 0 over ``total_steps``."""
-    eval_interval: int = 0
-    """Every this many steps (and at the end), evaluate the greedy policy and keep the best
-    network; 0 = return the last one."""
-    eval_episodes: int = 10
-    eval_seed: int = 1_000_000
-    """Evaluation episode ``i`` is seeded ``eval_seed + i``, away from the test seeds."""
-    stop_return: float = math.inf
-    """Stop once a greedy evaluation's mean reaches this (inf: never)."""
-    torch_threads: int = 1
 
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first setting that is out of range."""
-        check_settings(self, [
-            (self.total_steps > 0, "total_steps must be positive"),
+    def checks(self) -> list[tuple[bool, str]]:
+        """PPO's own settings' ranges (``RunConfig.validate`` runs them)."""
+        return [
             (self.num_envs >= 1, "num_envs must be at least 1"),
             (self.n_steps >= 1, "n_steps must be at least 1"),
             (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
@@ -156,11 +141,7 @@ class PPOConfig:
              "hidden sizes must be positive"),
             (not self.shared_trunk or len(self.hidden_sizes) >= 1,
              "a shared trunk needs at least one hidden layer"),
-            (self.eval_interval >= 0, "eval_interval must be non-negative (0 = none)"),
-            (self.eval_episodes >= 1, "eval_episodes must be at least 1"),
-            (self.seed >= 0, "seed must be non-negative"),
-            (self.torch_threads >= 1, "torch_threads must be at least 1"),
-        ])
+        ]
 
 
 ACTION_SPACES = ("discrete", "box")
@@ -334,81 +315,55 @@ def default_initialisation(model: nn.Module) -> None:
             module.reset_parameters()
 
 
-def train(config: PPOConfig, progress: bool | None = None,
-          callback: Callable[[int, EpisodeLog], bool] | None = None,
-          on_best: Callable[[int, dict], None] | None = None,
-          update_fn: UpdateFn | None = None,
-          on_evaluation: Callable[[list[dict]], None] | None = None) -> TrainResult:
+def train(config: PPOConfig, progress: bool | None = None, callbacks: Callbacks | None = None,
+          update_fn: UpdateFn | None = None) -> TrainResult:
     """Train an actor-critic with PPO.
 
     Args:
         config: hyperparameters (validated first).
         progress: show a progress bar (None: only in notebooks and terminals).
-        callback: called after every update with ``(steps, log)``; return True to stop.
-        on_best: called with ``(steps, checkpoint)`` at every new best evaluation.
+        callbacks: the runtime hooks (``rlcourse.training.Callbacks``).
         update_fn: replaces ``ppo_update`` (a student's update step); see ``UpdateFn``.
-        on_evaluation: called after every evaluation with the list of all so far
-            (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
     """
-    config.validate()
     update = update_fn or ppo_update
-    with torch_threads(config.torch_threads):
-        seed_everything(config.seed)
-        envs = make_vector_env(config.env_id, config.num_envs)
+    with TrainingSession(f"ppo {config.env_id}", config, progress, callbacks) as session:
+        envs = session.closing(make_vector_env(config.env_id, config.num_envs))
         observation_space, action_space = envs.single_observation_space, envs.single_action_space
         spec = actor_critic_spec(observation_space, action_space, config)
-        model = ActorCritic(spec)
-        if not config.orthogonal_init:
-            default_initialisation(model)
+        model = build_actor_critic(spec, config, "ppo",
+                                   None if config.orthogonal_init else default_initialisation)
         optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, eps=1e-5)
         stepper = VectorStepper(envs, config.seed, obs_dtype=np.float32)
         normalizer = (RunningMeanStd((spec.policy.obs_dim,))
                       if config.normalize_observations else None)
         reward_scaler = (RewardScaler(config.num_envs, config.gamma)
                          if config.normalize_rewards else None)
-        keep_best, kept_normalizer = keep_best_actor_critic(
-            model, spec, config, observation_space, action_space, normalizer, on_best, "ppo",
-            on_evaluation)
+        _, kept = keep_best_actor_critic(session, model, spec, observation_space, action_space,
+                                         normalizer, "ppo")
         updates = UpdateLog()
 
-        bar = progress_bar(config.total_steps, f"ppo {config.env_id}", progress)
-        try:
-            while stepper.steps < config.total_steps:
-                # 1. Roll out n_steps steps of every environment with pi_old.
-                before = stepper.steps
-                rollout = collect_rollout(stepper, model, config.n_steps, action_space,
-                                          normalizer)
-                # 2. The learner may see scaled rewards.
-                if reward_scaler is not None:
-                    rollout = Rollout(rollout.obs, rollout.actions,
-                                      reward_scaler.scale(rollout.rewards, rollout.terminated,
-                                                          rollout.truncated, rollout.valid),
-                                      rollout.terminated, rollout.truncated, rollout.valid)
-                # 3. Epochs of minibatches on it.
-                if config.anneal_lr:
-                    set_learning_rate(optimizer, annealed(config.learning_rate, before,
-                                                          config.total_steps))
-                metrics = update(model, optimizer, rollout, config)
-                updates.add(stepper.steps, metrics)
-                # 4. Report, and now and then evaluate the greedy policy.
-                bar.update(min(stepper.steps - before, max(config.total_steps - bar.n, 0)))
-                bar.set_postfix(mean_return=f"{stepper.log.recent_mean():.1f}")
-                if keep_best.maybe_evaluate(stepper.steps):
-                    bar.set_postfix(greedy=f"{keep_best.evaluations[-1]['mean']:.1f}",
-                                    best=f"{keep_best.best_mean:.1f}")
-                asked_to_stop = callback is not None and callback(stepper.steps, stepper.log)
-                if asked_to_stop or keep_best.should_stop:
-                    break
-            best_state = keep_best.finish(stepper.steps)
-        finally:
-            bar.close()
-            stepper.close()
-        if best_state is not None:
-            model.load_state_dict(best_state)
-            normalizer = kept_normalizer()
-        return TrainResult(model, stepper.log, config, spec,
-                           time.perf_counter() - stepper.start, updates,
-                           keep_best.evaluations, keep_best.best_step, normalizer, "ppo")
+        while stepper.steps < config.total_steps:
+            # 1. Roll out n_steps steps of every environment with pi_old.
+            before = stepper.steps
+            rollout = collect_rollout(stepper, model, config.n_steps, action_space, normalizer)
+            # 2. The learner may see scaled rewards.
+            if reward_scaler is not None:
+                rollout = Rollout(rollout.obs, rollout.actions,
+                                  reward_scaler.scale(rollout.rewards, rollout.terminated,
+                                                      rollout.truncated, rollout.valid),
+                                  rollout.terminated, rollout.truncated, rollout.valid)
+            # 3. Epochs of minibatches on it.
+            if config.anneal_lr:
+                set_learning_rate(optimizer, annealed(config.learning_rate, before,
+                                                      config.total_steps))
+            updates.add(stepper.steps, update(model, optimizer, rollout, config))
+            # 4. Report, and now and then evaluate the greedy policy.
+            if session.report(stepper.steps, stepper.log):
+                break
+        if session.finish(stepper.steps, restore=model.load_state_dict) is not None:
+            normalizer = kept.kept
+    return TrainResult(model=model, log=stepper.log, config=config, spec=spec, updates=updates,
+                       normalizer=normalizer, algo="ppo", **session.outcome())
 
 
 # --- rebuilding a trained agent --------------------------------------------------------------
@@ -418,4 +373,4 @@ def act_fn_from_checkpoint(checkpoint: dict[str, Any], env_id: str,
                            deterministic: bool = True) -> ActFn:
     """The trained policy as ``actions = act_fn(observations)``: the most probable action (the
     Gaussian's mean) by default, sampled with ``deterministic=False``."""
-    return _actor_critic_act_fn_from_checkpoint(checkpoint, env_id, deterministic, algo="ppo")
+    return actor_critic_act_fn_from_checkpoint(checkpoint, env_id, deterministic, algo="ppo")

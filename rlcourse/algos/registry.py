@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
+import inspect
 import json
 import typing
 from collections.abc import Callable
@@ -25,8 +27,9 @@ class Algorithm:
     config_class: str
 
     def load(self) -> AlgorithmModule:
-        """The algorithm's module (imported on first use, so the CLI starts fast)."""
-        return importlib.import_module(self.module)  # type: ignore[return-value]
+        """The algorithm's module (imported on first use, so the CLI starts fast), checked
+        against the contract (``check_contract``) the first time."""
+        return _load_checked(self.module, self.config_class)
 
     def config_type(self) -> type:
         """The hyperparameter dataclass."""
@@ -43,6 +46,65 @@ class Algorithm:
     def train(self) -> Callable[..., Any]:
         """``train(config, progress=...) -> result`` with ``.log`` and ``.checkpoint()``."""
         return self.load().train
+
+
+class ContractError(TypeError):
+    """An algorithm module does not provide what ``rlcourse.algos.base.AlgorithmModule``
+    names; the message says what is missing."""
+
+
+def check_contract(module: Any, config_class: str) -> None:
+    """Raise ``ContractError`` unless ``module`` satisfies ``AlgorithmModule``: a
+    ``RunConfig`` subclass named ``config_class``; ``DEFAULTS`` mapping environment ids to
+    settings that are fields of it; ``ACTION_SPACES`` of ``"discrete"`` and ``"box"``;
+    ``train(config, progress, callbacks, ...)``; and
+    ``act_fn_from_checkpoint(checkpoint, env_id, deterministic)``."""
+    from rlcourse.training import RunConfig
+
+    name = module.__name__
+    problems = []
+    config_type = getattr(module, config_class, None)
+    if not (isinstance(config_type, type) and issubclass(config_type, RunConfig)
+            and dataclasses.is_dataclass(config_type)):
+        problems.append(f"{config_class} is not a dataclass deriving from RunConfig")
+        fields: set[str] = set()
+    else:
+        fields = {f.name for f in dataclasses.fields(config_type)}
+    defaults = getattr(module, "DEFAULTS", None)
+    if not isinstance(defaults, dict) or not all(
+            isinstance(env, str) and isinstance(settings, dict)
+            for env, settings in defaults.items()):
+        problems.append("DEFAULTS is not a dict of environment id -> settings dict")
+    elif fields:
+        for env_id, settings in defaults.items():
+            unknown = sorted(set(settings) - fields)
+            if unknown:
+                problems.append(f"DEFAULTS[{env_id!r}] sets {unknown}, not settings of "
+                                f"{config_class}")
+    spaces = getattr(module, "ACTION_SPACES", None)
+    if not (isinstance(spaces, tuple) and spaces and set(spaces) <= {"discrete", "box"}):
+        problems.append("ACTION_SPACES is not a non-empty tuple of 'discrete' and 'box'")
+    for function, leading in (("train", ["config", "progress", "callbacks"]),
+                              ("act_fn_from_checkpoint",
+                               ["checkpoint", "env_id", "deterministic"])):
+        value = getattr(module, function, None)
+        if not callable(value):
+            problems.append(f"it has no function {function}")
+            continue
+        parameters = list(inspect.signature(value).parameters)
+        if parameters[:len(leading)] != leading:
+            problems.append(f"{function} takes ({', '.join(parameters)}), expected "
+                            f"({', '.join(leading)}, ...)")
+    if problems:
+        raise ContractError(f"{name} is not an rlcourse algorithm module: "
+                            + "; ".join(problems))
+
+
+@functools.cache
+def _load_checked(module_name: str, config_class: str) -> AlgorithmModule:
+    module = importlib.import_module(module_name)
+    check_contract(module, config_class)
+    return module  # type: ignore[return-value]
 
 
 ALGORITHMS: dict[str, Algorithm] = {

@@ -23,17 +23,17 @@ Truncated episodes (time limits) simply end the sum: REINFORCE has no critic to 
 from __future__ import annotations
 
 import functools
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from rlcourse.algos.base import make_checkpoint, policy_act_fn_from_checkpoint
+from rlcourse.algos.base import initial_weights, make_checkpoint, policy_act_fn_from_checkpoint
 from rlcourse.envs.vector import make_vector_env
-from rlcourse.evaluation import ActFn
+from rlcourse.evaluation import ActFn, EvaluationResult, evaluate, policy_act_fn
 from rlcourse.networks import (
     Policy,
     PolicySpec,
@@ -42,12 +42,17 @@ from rlcourse.networks import (
     observation_to_tensor,
     policy_spec_for,
 )
-from rlcourse.progress import progress_bar
 from rlcourse.returns import batched_discounted_returns
 from rlcourse.runs import EpisodeLog
-from rlcourse.seeding import seed_everything
-from rlcourse.threads import torch_threads
-from rlcourse.training import UpdateLog, check_settings
+from rlcourse.training import (
+    Callbacks,
+    RunConfig,
+    RunOutcome,
+    TrainingSession,
+    UpdateLog,
+    annealed,
+    set_learning_rate,
+)
 
 LossFn = Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor]
 IterationFn = Callable[..., tuple[np.ndarray, np.ndarray]]
@@ -56,11 +61,9 @@ returns ``(episode_returns, episode_lengths)``: one iteration, as ``reinforce_it
 
 
 @dataclass
-class ReinforceConfig:
+class ReinforceConfig(RunConfig):
     """Hyperparameters of REINFORCE. Names follow Sutton & Barto (alpha, gamma)."""
 
-    env_id: str = "CartPole-v1"
-    seed: int = 0
     total_steps: int = 200_000
     """Environment steps to train for (whole batches: the last one may go past it)."""
     episodes_per_batch: int = 16
@@ -87,26 +90,18 @@ class ReinforceConfig:
     """Clip the policy gradient's norm to this value (0 = no clipping)."""
     anneal_alpha: bool = False
     """Decay both step sizes linearly to 0 over ``total_steps`` (settles the final policy)."""
-    torch_threads: int = 1
-    """Threads torch may use while training. Small networks are fastest on one, and with two on
-    a busy 2-core machine each tiny operation can wait on a descheduled thread (measured: up
-    to 20 times slower)."""
 
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first setting that is out of range."""
-        checks = [
-            (self.total_steps > 0, "total_steps must be positive"),
+    def checks(self) -> list[tuple[bool, str]]:
+        """Reinforce's own settings' ranges (``RunConfig.validate`` runs them)."""
+        return [
             (self.episodes_per_batch >= 1, "episodes_per_batch must be at least 1"),
             (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
             (self.alpha > 0, "alpha must be positive"),
             (self.alpha_w > 0, "alpha_w must be positive"),
             (self.optimizer in ("adam", "sgd"), "optimizer must be 'adam' or 'sgd'"),
             (self.activation in ("tanh", "relu"), "activation must be 'tanh' or 'relu'"),
-            (self.seed >= 0, "seed must be non-negative"),
             (self.max_grad_norm >= 0, "max_grad_norm must be non-negative"),
-            (self.torch_threads >= 1, "torch_threads must be at least 1"),
         ]
-        check_settings(self, checks)
 
 
 ACTION_SPACES = ("discrete", "box")
@@ -260,8 +255,8 @@ def reinforce_iteration(envs: gym.vector.VectorEnv, policy: Policy,
     return batch.episode_returns, batch.episode_lengths
 
 
-@dataclass
-class TrainResult:
+@dataclass(kw_only=True)
+class TrainResult(RunOutcome):
     """What training returns: the policy (and baseline), its log and its reproducible spec."""
 
     policy: Policy
@@ -269,102 +264,102 @@ class TrainResult:
     log: EpisodeLog
     config: ReinforceConfig
     policy_spec: PolicySpec
-    wall_s: float
     updates: UpdateLog = field(default_factory=UpdateLog)
     """One row per iteration (its single policy-gradient step)."""
-    evaluations: list[dict[str, float]] = field(default_factory=list)
-    """REINFORCE keeps its last policy: no evaluations during training."""
-    selected_step: int | None = None
 
     def checkpoint(self) -> dict:
         """A ``weights_only``-safe checkpoint dict (see ``rlcourse.algos.base``)."""
-        networks = {"policy": (self.policy_spec.to_dict(), self.policy.state_dict())}
-        if self.value is not None:
-            networks["value"] = ({"obs_dim": self.policy_spec.obs_dim,
-                                  "hidden_sizes": list(self.config.baseline_hidden_sizes),
-                                  "activation": self.config.activation},
-                                 self.value.state_dict())
-        return make_checkpoint("reinforce", asdict(self.config), networks)
+        return reinforce_checkpoint(self.policy_spec, self.policy.state_dict(), self.value,
+                                    self.config, self.selected_step)
 
 
-def train(config: ReinforceConfig, loss_fn: LossFn = reinforce_loss,
-          progress: bool | None = None,
-          callback: Callable[[int, EpisodeLog], bool] | None = None,
+def value_spec(spec: PolicySpec, config: ReinforceConfig) -> dict[str, Any]:
+    """What rebuilds the baseline ``V_w``: its input size, hidden sizes and activation."""
+    return {"obs_dim": spec.obs_dim, "hidden_sizes": list(config.baseline_hidden_sizes),
+            "activation": config.activation}
+
+
+def reinforce_checkpoint(spec: PolicySpec, policy_state: dict[str, torch.Tensor],
+                         value: ValueNetwork | None, config: ReinforceConfig,
+                         selected_step: int | None) -> dict:
+    """The checkpoint of a REINFORCE policy (and its baseline, where it has one)."""
+    networks = {"policy": (spec.to_dict(), policy_state)}
+    if value is not None:
+        networks["value"] = (value_spec(spec, config), value.state_dict())
+    return make_checkpoint("reinforce", asdict(config), networks, selected_step)
+
+
+def greedy_evaluation(policy: Policy, config: ReinforceConfig, observation_space: gym.Space,
+                      action_space: gym.Space) -> EvaluationResult:
+    """``config.eval_episodes`` episodes of the most probable action, seeded from
+    ``eval_seed``."""
+    act = policy_act_fn(policy, observation_space, action_space, deterministic=True)
+    return evaluate(act, config.env_id, config.eval_episodes, config.eval_seed)
+
+
+def train(config: ReinforceConfig, progress: bool | None = None,
+          callbacks: Callbacks | None = None, loss_fn: LossFn = reinforce_loss,
           iteration_fn: IterationFn | None = None) -> TrainResult:
     """Train a policy with REINFORCE.
 
     Args:
         config: hyperparameters (validated first).
+        progress: show a progress bar (None: only in notebooks and terminals).
+        callbacks: the runtime hooks (``rlcourse.training.Callbacks``).
         loss_fn: ``loss_fn(log_probs, advantages, num_episodes) -> scalar``; a student's
             version plugs in here.
-        progress: show a progress bar (None: only in notebooks and terminals).
-        callback: called after every batch with ``(steps, log)``; return True to stop early.
         iteration_fn: one whole iteration, called as ``reinforce_iteration`` is (a student's
             version plugs in here); None runs ``reinforce_iteration`` with ``loss_fn``.
     """
-    config.validate()
     metrics: dict[str, float] = {}  # the package's iteration fills it; a student's does not
     if iteration_fn is None:
         iteration_fn = functools.partial(reinforce_iteration, loss_fn=loss_fn, metrics=metrics)
     elif loss_fn is not reinforce_loss:
         raise ValueError("give loss_fn or iteration_fn, not both: an iteration_fn computes "
                          "its own loss")
-    with torch_threads(config.torch_threads):
-        return _train(config, iteration_fn, progress, callback, metrics)
-
-
-def _train(config: ReinforceConfig, iteration_fn: IterationFn, progress: bool | None,
-           callback: Callable[[int, EpisodeLog], bool] | None,
-           metrics: dict[str, float]) -> TrainResult:
-    seed_everything(config.seed)
-    rng = np.random.default_rng(config.seed)
-    envs = make_vector_env(config.env_id, config.episodes_per_batch)
-    observation_space, action_space = envs.single_observation_space, envs.single_action_space
-    spec = policy_spec_for(observation_space, action_space, config.hidden_sizes,
-                           config.activation, config.init_log_std)
-    policy = build_policy(spec)
-    make_optimizer = torch.optim.Adam if config.optimizer == "adam" else torch.optim.SGD
-    policy_optimizer = make_optimizer(policy.parameters(), lr=config.alpha)
-    value = value_optimizer = None
-    if config.baseline:
-        value = ValueNetwork(spec.obs_dim, config.baseline_hidden_sizes, config.activation)
-        value_optimizer = make_optimizer(value.parameters(), lr=config.alpha_w)
-
-    log = EpisodeLog()
-    updates = UpdateLog()
-    steps = 0
-    start = time.perf_counter()
-    bar = progress_bar(config.total_steps, f"reinforce {config.env_id}", progress)
-    try:
+    with TrainingSession(f"reinforce {config.env_id}", config, progress, callbacks) as session:
+        rng = np.random.default_rng(config.seed)
+        envs = session.closing(make_vector_env(config.env_id, config.episodes_per_batch))
+        observation_space, action_space = envs.single_observation_space, envs.single_action_space
+        spec = policy_spec_for(observation_space, action_space, config.hidden_sizes,
+                               config.activation, config.init_log_std)
+        policy = build_policy(spec)
+        make_optimizer = torch.optim.Adam if config.optimizer == "adam" else torch.optim.SGD
+        policy_optimizer = make_optimizer(policy.parameters(), lr=config.alpha)
+        value = value_optimizer = None
+        if config.baseline:
+            value = ValueNetwork(spec.obs_dim, config.baseline_hidden_sizes, config.activation)
+            value_optimizer = make_optimizer(value.parameters(), lr=config.alpha_w)
+        if config.init_from:
+            policy.load_state_dict(initial_weights(config.init_from, "reinforce", "policy",
+                                                   spec.to_dict()))
+        session.keep_best(
+            evaluate=lambda: greedy_evaluation(policy, config, observation_space, action_space),
+            state=policy.state_dict,
+            checkpoint=lambda steps, state: reinforce_checkpoint(spec, state, value, config,
+                                                                 steps))
+        log, updates = EpisodeLog(), UpdateLog()
+        steps = 0
         while steps < config.total_steps:
             if config.anneal_alpha:
-                fraction_left = max(1.0 - steps / config.total_steps, 0.0)
-                _set_step_size(policy_optimizer, config.alpha * fraction_left)
+                set_learning_rate(policy_optimizer, annealed(config.alpha, steps,
+                                                             config.total_steps))
                 if value_optimizer is not None:
-                    _set_step_size(value_optimizer, config.alpha_w * fraction_left)
+                    set_learning_rate(value_optimizer, annealed(config.alpha_w, steps,
+                                                                config.total_steps))
+            # 1-5. One iteration: N whole episodes, their returns and the gradient steps.
             episode_returns, episode_lengths = _check_iteration_result(
                 iteration_fn(envs, policy, policy_optimizer, value, value_optimizer, config,
                              int(rng.integers(2**31))), envs.num_envs)
-
-            elapsed = time.perf_counter() - start
-            finished = zip(episode_returns, episode_lengths, strict=True)
-            for episode_return, length in finished:
+            for episode_return, length in zip(episode_returns, episode_lengths, strict=True):
                 steps += int(length)
-                log.add(steps, float(episode_return), int(length), elapsed)
+                log.add(steps, float(episode_return), int(length), session.wall_s)
             updates.add(steps, metrics)
-            bar.update(min(int(episode_lengths.sum()), max(config.total_steps - bar.n, 0)))
-            bar.set_postfix(mean_return=f"{log.recent_mean():.1f}")
-            if callback is not None and callback(steps, log):
+            if session.report(steps, log):
                 break
-    finally:
-        bar.close()
-        envs.close()
-    return TrainResult(policy, value, log, config, spec, time.perf_counter() - start, updates)
-
-
-def _set_step_size(optimizer: torch.optim.Optimizer, step_size: float) -> None:
-    for group in optimizer.param_groups:
-        group["lr"] = step_size
+        session.finish(steps, restore=policy.load_state_dict)
+    return TrainResult(policy=policy, value=value, log=log, config=config, policy_spec=spec,
+                       updates=updates, **session.outcome())
 
 
 def _check_iteration_result(result: object, num_envs: int) -> tuple[np.ndarray, np.ndarray]:

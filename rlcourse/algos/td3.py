@@ -10,13 +10,12 @@ TD3's defaults: clipped double-Q (two critics, the target takes the smaller), a 
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from rlcourse.algos import ddpg
 from rlcourse.evaluation import ActFn
-from rlcourse.runs import EpisodeLog
+from rlcourse.training import Callbacks
 
 
 @dataclass
@@ -63,15 +62,11 @@ DEFAULTS: dict[str, dict] = {
 }
 
 
-def train(config: TD3Config, progress: bool | None = None,
-          callback: Callable[[int, EpisodeLog], bool] | None = None,
-          on_best: Callable[[int, dict], None] | None = None,
-          update_fn: ddpg.UpdateFn | None = None,
-          on_evaluation: Callable[[list[dict]], None] | None = None) -> ddpg.TrainResult:
+def train(config: TD3Config, progress: bool | None = None, callbacks: Callbacks | None = None,
+          update_fn: ddpg.UpdateFn | None = None) -> ddpg.TrainResult:
     """Train a deterministic actor with TD3 (``rlcourse.algos.ddpg.train`` with these
     settings; the checkpoint says ``td3``)."""
-    return ddpg.train(config, progress, callback, on_best, update_fn, algo="td3",
-                      on_evaluation=on_evaluation)
+    return ddpg.train(config, progress, callbacks, update_fn, algo="td3")
 
 
 def act_fn_from_checkpoint(checkpoint: dict[str, Any], env_id: str,

@@ -34,11 +34,11 @@ import os
 import shlex
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from rlcourse.quick import QUICK_ENV_VAR
+from rlcourse.runner import TrainRequest, train_run
 
 TEST_SEED = 10_000
 THRESHOLDS = {"CartPole-v1": 475.0, "rlcourse/ContinuousCartPole-v0": 475.0,
@@ -48,19 +48,19 @@ takes CartPole's)."""
 CROSSING_WINDOW = 20
 """Training episodes averaged when asking whether a training curve has reached the threshold."""
 
-SWEEP_SETTINGS: dict[tuple[str, str], tuple[str, ...]] = {
-    ("a3c", "*"): ("--workers", "2"),
+SWEEP_SETTINGS: dict[tuple[str, str], dict[str, Any]] = {
+    ("a3c", "*"): {"workers": 2},
     # DDPG and TD3 have no CartPole defaults: their Pendulum settings ([64, 64] networks, 1,000
     # random steps), with greedy tests every 2,000 steps that keep the best actor and stop at
     # the first that balances for the whole 500 steps.
-    **{(algo, "rlcourse/ContinuousCartPole-v0"): (
-        "--total-steps", "30000", "--set", "learning_starts=1000",
-        "--set", "actor_hidden_sizes=64,64", "--set", "critic_hidden_sizes=64,64",
-        "--set", "eval_interval=2000", "--set", "eval_episodes=10",
-        "--set", "stop_return=500") for algo in ("ddpg", "td3")},
+    **{(algo, "rlcourse/ContinuousCartPole-v0"): {
+        "total_steps": 30_000,
+        "assignments": ("learning_starts=1000", "actor_hidden_sizes=64,64",
+                        "critic_hidden_sizes=64,64", "eval_interval=2000", "eval_episodes=10",
+                        "stop_return=500")} for algo in ("ddpg", "td3")},
 }
-"""Command-line arguments the sweep adds for an (algorithm, environment); ``"*"``: any
-environment."""
+"""What the sweep sets for an (algorithm, environment) beyond the tuned defaults, as
+``rlcourse.runner.TrainRequest`` fields; ``"*"``: any environment."""
 
 SLIM_KEEP = ("config.json", "metrics.csv.gz", "model.pt")
 SLIM_ALSO_KEEPS = ("weights.json",)
@@ -103,35 +103,29 @@ def default_algos(env_id: str) -> list[str]:
             and (env_id in algorithm.load().DEFAULTS or (name, env_id) in SWEEP_SETTINGS)]
 
 
-def train_command(name: str, env_id: str, seed: int, out: Path,
+def sweep_request(name: str, env_id: str, seed: int, out: Path | str,
+                  assignments: Sequence[str] = (), quick: bool = False) -> TrainRequest:
+    """The training of one run of the sweep: the algorithm's tuned defaults, ``SWEEP_SETTINGS``
+    and ``assignments``. In quick mode a ``total_steps`` of ``SWEEP_SETTINGS`` is cut to a
+    twentieth, as quick mode cuts the defaults."""
+    settings: dict[str, Any] = {}
+    for key in ((name, "*"), (name, env_id)):
+        for field_name, value in SWEEP_SETTINGS.get(key, {}).items():
+            if field_name == "assignments":
+                value = (*settings.get("assignments", ()), *value)
+            settings[field_name] = value
+    if quick and "total_steps" in settings:
+        settings["total_steps"] = max(settings["total_steps"] // 20, 1_000)
+    settings["assignments"] = (*settings.get("assignments", ()), *assignments)
+    return TrainRequest(algo=name, env_id=env_id, seed=seed, out=str(out), quick=quick,
+                        progress=False, overwrite=True, **settings)
+
+
+def train_command(name: str, env_id: str, seed: int, out: Path | str,
                   assignments: Sequence[str] = (), quick: bool = False) -> list[str]:
-    """The ``rlcourse train`` arguments of one run of the sweep (in quick mode a
-    ``--total-steps`` of ``SWEEP_SETTINGS`` is cut to a twentieth, as quick mode cuts the
-    defaults)."""
-    argv = ["train", name, "--env", env_id, "--seed", str(seed), "--out", str(out),
-            "--no-progress"]
-    settings = [*SWEEP_SETTINGS.get((name, "*"), ()), *SWEEP_SETTINGS.get((name, env_id), ())]
-    if quick and "--total-steps" in settings:
-        at = settings.index("--total-steps") + 1
-        settings[at] = str(max(int(settings[at]) // 20, 1_000))
-    argv += settings
-    for assignment in assignments:
-        argv += ["--set", assignment]
-    return argv
-
-
-@contextlib.contextmanager
-def _quick_mode(quick: bool) -> Iterator[None]:
-    """``RLCOURSE_QUICK`` set as ``quick`` says while the trainings run, then as it was."""
-    before = os.environ.get(QUICK_ENV_VAR)
-    os.environ[QUICK_ENV_VAR] = "1" if quick else "0"
-    try:
-        yield
-    finally:
-        if before is None:
-            del os.environ[QUICK_ENV_VAR]
-        else:
-            os.environ[QUICK_ENV_VAR] = before
+    """The ``rlcourse train`` arguments (after ``rlcourse``) of one run of the sweep: what its
+    ``config.json`` records, and what trains it again by hand."""
+    return sweep_request(name, env_id, seed, out, assignments, quick).command_line()[1:]
 
 
 def evaluate_run(run_dir: str | os.PathLike, episodes: int, seed: int = TEST_SEED) -> list[float]:
@@ -251,7 +245,6 @@ def sweep(env_id: str, seeds: Sequence[int], out_dir: str | os.PathLike,
     Raises ValueError for the options ``check_options`` refuses, RuntimeError when a training
     fails.
     """
-    from rlcourse.cli import main as cli_main
     from rlcourse.runs import compress_log, write_json
 
     seeds, specs, episodes = check_options(env_id, seeds, algos, episodes, quick)
@@ -275,14 +268,15 @@ def sweep(env_id: str, seeds: Sequence[int], out_dir: str | os.PathLike,
         runs = []
         for seed in seeds:
             run_dir = out / f"{label}-seed{seed}"
-            argv = train_command(name, env_id, seed, run_dir, assignments, quick)
+            request = sweep_request(name, env_id, seed, run_dir, assignments, quick)
+            argv = request.command_line()[1:]
             if finished_run(run_dir, argv, quick):
                 log(f"{label} seed {seed}: kept the finished run in {run_dir}")
             else:
                 log(f"{label} seed {seed}: rlcourse {shlex.join(argv)}")
                 # An unfinished run of the sweep's own is trained again in its place.
-                with _quick_mode(quick), contextlib.redirect_stdout(sys.stderr):
-                    code = cli_main([*argv, "--overwrite"])
+                with contextlib.redirect_stdout(sys.stderr):
+                    code = train_run(request)
                 if code != 0:
                     raise RuntimeError(
                         f"`rlcourse {shlex.join(argv)}` failed with exit code {code}")
