@@ -7,7 +7,7 @@ once in the bubblewrap sandbox (``--sandbox bwrap``, the default) and once with 
 limits only (``--sandbox none``), alternating the two ``--repeats`` times so that a change in
 the machine's load hits both alike; it prints the median seconds per submission of each and
 their difference. A second table times starting the sandbox alone: ``python -I -S -c pass``
-inside bwrap with every flag a job gets (``sandbox.run_sandboxed``, which also waits for the
+inside bwrap with every flag a job gets (``sandbox_bwrap.run_sandboxed``, which also waits for the
 sandbox's init to be gone), against the same command without it (medians of 20).
 As root each job also gets its own uid in both modes; as an ordinary user bwrap adds a user
 namespace.
@@ -27,7 +27,7 @@ from pathlib import Path
 import nbformat
 from nbformat.v4 import new_code_cell, new_notebook
 
-from rlcourse.grading import sandbox
+from rlcourse.grading import sandbox, sandbox_bwrap
 from rlcourse.grading.grade import TOTAL, grade
 
 CORRECT = """\
@@ -71,8 +71,8 @@ def start_seconds(command: list[str], isolation: sandbox.Isolation | None,
             subprocess.run(command, check=True, capture_output=True)
         else:
             assert isolation.bwrap is not None
-            code, stderr = sandbox.run_sandboxed(isolation.bwrap, isolation.per_job_uids,
-                                                 command)
+            code, stderr = sandbox_bwrap.run_sandboxed(isolation.bwrap, isolation.per_job_uids,
+                                                       command)
             assert code == 0, stderr
         times.append(time.perf_counter() - start)
     return statistics.median(times)

@@ -31,7 +31,7 @@ from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
 import rlcourse
 from rlcourse.exercises import exercises_for_lesson
-from rlcourse.grading import sandbox
+from rlcourse.grading import sandbox, sandbox_bwrap, sandbox_reaper
 from rlcourse.grading.cli import register_commands
 from rlcourse.grading.grade import TOTAL, GradeRow, grade, identify_lesson, same_structure
 from rlcourse.grading.release import release
@@ -286,7 +286,7 @@ print("ROWS", json.dumps([asdict(r) for r in rows]))
 def _free_test_uid() -> int:
     """A uid without an account and without processes, for the non-root grader."""
     for uid in range(61_000 + os.getpid() % 2_000, 65_000):
-        if not sandbox._uid_has_account(uid) and not sandbox._pids_of(uid):
+        if not sandbox_reaper._uid_has_account(uid) and not sandbox_reaper._pids_of(uid):
             return uid
     raise RuntimeError("no free uid for the test user")
 
@@ -325,7 +325,7 @@ def _as_user_wrapper(readable: list[Path], writable: list[Path], uid: int) -> li
         closed = [a for a in reversed(tree.parents) if not enterable(a)]
         if closed and not any(h == closed[0] or h in closed[0].parents for h in hidden):
             hidden.add(closed[0])
-    args = [sandbox.bwrap_candidates()[0], "--dev-bind", "/", "/", "--die-with-parent"]
+    args = [sandbox_bwrap.bwrap_candidates()[0], "--dev-bind", "/", "/", "--die-with-parent"]
     for folder in sorted(hidden, key=lambda p: len(p.parts)):
         args += ["--perms", "0755", "--tmpfs", str(folder)]
     for tree, option in sorted(trees, key=lambda t: len(t[0].parts)):
@@ -374,7 +374,7 @@ def _describe_process(pid: int) -> str:
 
 def _processes_with(marker: str) -> list[int]:
     found = []
-    for pid in sandbox._proc_entries():
+    for pid in sandbox_reaper._proc_entries():
         try:
             if marker.encode() in Path(f"/proc/{pid}/cmdline").read_bytes():
                 found.append(pid)
@@ -409,10 +409,10 @@ def batch(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFacto
         # Every process of the job, zombies included: the daemon, the processes of the uids,
         # and the sandboxes' bwrap processes, which the grader (this process) must have reaped.
         leftovers = _processes_with(marker) + [pid for uid in uids
-                                               for pid in sandbox._pids_of(uid)]
-        leftovers += [pid for pid in sandbox._proc_entries()
-                      if sandbox._parent_of(pid) == os.getpid()
-                      and (sandbox._stat_fields(pid) or ("",))[0] == "bwrap"]
+                                               for pid in sandbox_reaper._pids_of(uid)]
+        leftovers += [pid for pid in sandbox_reaper._proc_entries()
+                      if sandbox_reaper.parent_of(pid) == os.getpid()
+                      and (sandbox_reaper._stat_fields(pid) or ("",))[0] == "bwrap"]
         survivors = [_describe_process(pid) for pid in leftovers]
     finally:
         written = package_probe.exists()

@@ -36,7 +36,8 @@ from rlcourse.checkpoints import atomic_write_bytes
 from rlcourse.exercises import all_exercises
 from rlcourse.exercises.spec import Case, Exercise, describe_inputs
 from rlcourse.grading import sandbox
-from rlcourse.grading.sandbox import Isolation, SandboxLimits, SandboxOutcome, parse_cell
+from rlcourse.grading.sandbox import Isolation, SandboxLimits, SandboxOutcome
+from rlcourse.grading.sandbox_common import parse_cell
 from rlcourse.progress import progress_bar
 
 PASSED, PARTIAL, FAILED = "passed", "partial", "failed"
