@@ -131,22 +131,11 @@ class A2CConfig:
 ACTION_SPACES = ("discrete", "box")
 """A categorical policy for ``Discrete`` actions, a Gaussian one for a 1-D ``Box``."""
 
-# Tuned defaults per environment, measured on a 2-core CPU (see benchmarks/a2c_vs_sb3.py and
-# the command in each shipped run's config.json); anything not listed keeps the default.
-DEFAULTS: dict[str, dict] = {
-    "CartPole-v1": {"total_steps": 200_000, "num_envs": 8, "n_steps": 8,
-                    "learning_rate": 1e-3, "optimizer": "adam", "gae_lambda": 0.95,
-                    "ent_coef": 0.0, "anneal_lr": True, "eval_interval": 10_000,
-                    "eval_episodes": 20, "stop_return": 500.0},
-    # notebooks/agents/a2c-LunarLander-v3 is seed 1 (4M steps): 206.39 over 100 test episodes;
-    # seeds 0 and 2 give 193.85 and 167.53. Training improves until about 2M steps and then
-    # falls away, so 30-episode greedy evaluations every 20k steps pick the network to keep.
-    # Observation normalisation with gamma 0.995 peaked sooner (400k steps), then collapsed.
-    "LunarLander-v3": {"total_steps": 4_000_000, "num_envs": 16, "n_steps": 16,
-                       "gamma": 0.99, "gae_lambda": 0.95, "learning_rate": 3e-4,
-                       "optimizer": "adam", "ent_coef": 0.001, "normalize_advantage": True,
-                       "anneal_lr": True, "eval_interval": 20_000, "eval_episodes": 30},
-}
+# Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
+# data with each one's command, result and notes in rlcourse/hyperparameters/a2c.py.
+from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
+
+DEFAULTS: dict[str, dict] = defaults("a2c")
 
 
 # --- one rollout and one update ------------------------------------------------------------------

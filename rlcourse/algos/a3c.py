@@ -164,85 +164,11 @@ class A3CConfig:
 
 ACTION_SPACES = ("discrete", "box")
 
-# notebooks/agents/a3c-LunarLander-v3 (seed 0, 2 workers): 209.42 over 100 test episodes.
-# The greedy score peaked at 550k steps (170.7 over 20 evaluation episodes) and then fell away
-# for good, so the evaluations every 50k steps pick the network to keep.
-_LUNAR_LANDER_SETTINGS: dict = {
-    "total_steps": 3_000_000, "t_max": 32, "learning_rate": 2e-4, "optimizer": "adam",
-    "gae_lambda": 0.95, "ent_coef": 0.001, "max_grad_norm": 0.5, "eval_interval": 50_000,
-    "eval_episodes": 20}
+# Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
+# data with each one's command, result and notes in rlcourse/hyperparameters/a3c.py.
+from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
 
-# notebooks/agents/a3c-BipedalWalkerDiscrete-v0 (seed 0, 2 workers, 4.5M steps in 2,028 s):
-# 194.70 over 100 test episodes, above the comparison report's 185.33 (by less than the
-# standard error of a 100-episode mean, about 14). LunarLander's settings with ten times the
-# entropy bonus, so that the 81-way softmax keeps trying actions through the first million
-# steps, in which every greedy policy falls or stands still. The evaluations are noisy (20
-# episodes; -110 to 149 between 1.3M and 4M steps); the network kept, step 4.1M's (217),
-# walks the whole course in half its test episodes. A 10M-step run kept the old way, before
-# evaluations played a frozen copy of the shared network, tested 91.43 (its kept evaluation
-# 177.9); one worker with the step annealed to 0 over 4.5M steps did worse (best evaluation
-# 109.8).
-_DISCRETE_WALKER_SETTINGS: dict = {**_LUNAR_LANDER_SETTINGS, "total_steps": 4_500_000,
-                                   "ent_coef": 0.01, "eval_interval": 100_000}
-# The hardcore course starts from the discrete walker's agent (init_from, a curriculum), which
-# walks the plain course but mostly falls on this one (-67.15 over the 100 hardcore test
-# episodes, max 88.32). notebooks/agents/a3c-BipedalWalkerHardcoreDiscrete-v0 (seed 0, one
-# worker, 7M steps in 6,028 s on one core while DDPG trained on the other): -4.75 over 100 test
-# episodes, below the comparison report's A3C at 24.47 (above its DDPG, -25.61). A step of
-# 3e-4 annealed to 0, and evaluations of 50 episodes every 300k, which scored -64 to 3 up to
-# 5.7M and 11.0 at 6.0M (the network kept), then -12 to 2. Before it, two workers at a
-# constant 2e-4 for 12M steps (4,517 s) kept a network that tested -14.98. A second stage from
-# the shipped agent (init_from it, a step of 1.5e-4 annealed over 6M steps, otherwise the same)
-# was stopped at 2.2M steps: no evaluation after its first (300k) beat it. From scratch, with
-# one worker for 1.8M steps (1,767 s), the walker's settings never stopped falling (-90 to
-# -123).
-_HARDCORE_WALKER_SETTINGS: dict = {**_DISCRETE_WALKER_SETTINGS, "total_steps": 7_000_000,
-                                   "workers": 1, "learning_rate": 3e-4, "anneal_lr": True,
-                                   "init_from": "notebooks/agents/a3c-BipedalWalkerDiscrete-v0",
-                                   "eval_interval": 300_000, "eval_episodes": 50}
-
-# Tuned defaults per environment, measured on a 2-core CPU; anything not listed keeps the default.
-DEFAULTS: dict[str, dict] = {
-    "CartPole-v1": {"total_steps": 300_000, "t_max": 8, "learning_rate": 1e-3,
-                    "optimizer": "adam", "ent_coef": 0.0, "gae_lambda": 0.95,
-                    "eval_interval": 10_000, "eval_episodes": 20, "stop_return": 500.0},
-    "LunarLander-v3": _LUNAR_LANDER_SETTINGS,
-    "rlcourse/BipedalWalkerDiscrete-v0": _DISCRETE_WALKER_SETTINGS,
-    "rlcourse/BipedalWalkerHardcoreDiscrete-v0": _HARDCORE_WALKER_SETTINGS,
-    # notebooks/agents/a3c-BipedalWalker-v3 (seed 0, 2 workers): 190.18 over 100 test episodes,
-    # the Gaussian policy on the walker's own torques, beside the discrete walker. No entropy
-    # bonus; a standard deviation starting at exp(-0.5) = 0.61 of the unit torque range. The
-    # last evaluation (2.5M steps, 219 over 20 episodes) was the best, so a longer run may do
-    # better.
-    "BipedalWalker-v3": {**_DISCRETE_WALKER_SETTINGS, "total_steps": 2_500_000,
-                         "ent_coef": 0.0, "init_log_std": -0.5},
-    # Flappy Bird from the game's 12 features. notebooks/agents/a3c-FlappyBirdVector-v0 (seed 0,
-    # 4 workers on 2 cores, 12M steps in 3,592 s): 169.03 pipes over 100 test episodes (max 264,
-    # the 10,000-frame cap), above the comparison report's 109.78. One worker (entropy 0.01)
-    # collapsed to never flapping, and two (entropy 0.03) to flapping half the time, both within
-    # 350k steps; 4 workers with the step annealed to 0 kept learning. The evaluations (10
-    # episodes every 100k, returns) rose until about 8M steps; the network kept is step 8.3M's
-    # (940). A 9M-step schedule stopped at 7.24M tested 47.93, a 6M-step run 27.22.
-    "rlcourse/FlappyBirdVector-v0": {**_LUNAR_LANDER_SETTINGS, "total_steps": 12_000_000,
-                                     "workers": 4, "learning_rate": 3e-4, "anneal_lr": True,
-                                     "ent_coef": 0.01, "hidden_sizes": [128, 128],
-                                     "value_hidden_sizes": [128, 128],
-                                     "eval_interval": 100_000, "eval_episodes": 10},
-    # The racetrack paper's environment, trained with 3 other vehicles as the paper did, with
-    # lesson 08's PPO settings where A3C has them (gamma 0.9, lambda 0.95, a step of 5e-4
-    # annealed to 0 as in Mnih et al., two layers of 256, log-std -0.5, no entropy bonus).
-    # notebooks/agents/a3c-LapRacetrack-v0 (seed 0, one worker, 400k steps, 2,501 s):
-    # 159.6 / 125.7 / 69.4 with 0 / 3 / 8 other vehicles over 100 test episodes each (the
-    # paper's A3C, 8 and 16 workers: 92 / 92 / 29). One worker is pinned, so that the plain
-    # command repeats the shipped run on any machine (--workers still overrides it).
-    "rlcourse/LapRacetrack-v0": {"total_steps": 400_000, "workers": 1, "t_max": 32,
-                                 "gamma": 0.9, "gae_lambda": 0.95, "learning_rate": 5e-4,
-                                 "anneal_lr": True,
-                                 "optimizer": "adam", "ent_coef": 0.0, "max_grad_norm": 0.5,
-                                 "hidden_sizes": [256, 256], "value_hidden_sizes": [256, 256],
-                                 "init_log_std": -0.5, "eval_interval": 20_000,
-                                 "eval_episodes": 10},
-}
+DEFAULTS: dict[str, dict] = defaults("a3c")
 
 
 # --- shared optimisers ---------------------------------------------------------------------------

@@ -124,11 +124,11 @@ class ActorCriticConfig:
 ACTION_SPACES = ("discrete",)
 """Q_w(s, .) is a vector over the actions (and expected SARSA sums over them): discrete only."""
 
-# The same settings for every psi, so the comparison changes only the score (lesson 05).
-DEFAULTS: dict[str, dict] = {
-    "CartPole-v1": {"total_steps": 100_000, "num_envs": 4, "actor_lr": 2e-3,
-                    "critic_lr": 1e-2, "critic_updates": 10},
-}
+# Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
+# data with each one's command, result and notes in rlcourse/hyperparameters/actor_critic.py.
+from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
+
+DEFAULTS: dict[str, dict] = defaults("actor-critic")
 
 
 class QNetwork(nn.Module):

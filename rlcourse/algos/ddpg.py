@@ -174,65 +174,11 @@ class DDPGConfig:
 ACTION_SPACES = ("box",)
 """A deterministic actor needs continuous (``Box``) actions."""
 
-# The BipedalWalker settings, tuned with TD3 (rlcourse.algos.td3): LunarLanderContinuous's,
-# evaluated every 20k steps on 10 episodes (a walker's episode is up to 1,600 steps long, 2,000
-# on the hardcore course); each walker's budget is added where it is used.
-WALKER_SETTINGS: dict = {"learning_starts": 10_000, "gamma": 0.98, "buffer_size": 200_000,
-                         "actor_hidden_sizes": [256, 256], "critic_hidden_sizes": [256, 256],
-                         "eval_interval": 20_000, "eval_episodes": 10, "stop_return": 300.0}
+# Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
+# data with each one's command, result and notes in rlcourse/hyperparameters/ddpg.py.
+from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
 
-# Tuned defaults per environment (see the command in each shipped run's config.json).
-DEFAULTS: dict[str, dict] = {
-    # [64, 64] networks: RL Zoo's [400, 300] cost 4x the time per update here and scored the
-    # same (TD3 seed 0: -133.46 with [400, 300], -135.55 with [64, 64] over 100 test episodes).
-    "Pendulum-v1": {"total_steps": 20_000, "learning_starts": 1_000, "buffer_size": 200_000,
-                    "actor_hidden_sizes": [64, 64], "critic_hidden_sizes": [64, 64],
-                    "eval_interval": 2_000, "eval_episodes": 10},
-    # TD3's LunarLanderContinuous settings (RL Zoo's, with [256, 256] networks) with the actor's
-    # step 10x smaller than the critic's, as in Lillicrap et al. (1e-4 and 1e-3), and the actor
-    # kept by 100 evaluation episodes every 5k steps: DDPG's greedy score swings by 100 and more
-    # between evaluations, and 20 episodes picked an actor that scored 160.15 +- 143.08 over 100
-    # test episodes, from the very same run. Seed 0
-    # (notebooks/agents/ddpg-LunarLanderContinuous-v3): 230.97 +- 90.71; seeds 1-4 (lesson 09's
-    # sweep): 195.33, 233.75, 248.39, 125.80. With TD3's equal steps seed 0 scored 126.36
-    # (lesson 07).
-    "LunarLanderContinuous-v3": {"total_steps": 300_000, "learning_starts": 10_000,
-                                 "actor_learning_rate": 1e-4,
-                                 "gamma": 0.98, "buffer_size": 200_000,
-                                 "actor_hidden_sizes": [256, 256],
-                                 "critic_hidden_sizes": [256, 256], "eval_interval": 5_000,
-                                 "eval_episodes": 100, "stop_return": 250.0},
-    # TD3's walker settings (WALKER_SETTINGS, which rlcourse.algos.td3 uses) without its three
-    # fixes, and with the actor's step ten times smaller than the critic's (Lillicrap et al.'s
-    # 1e-4 and 1e-3, as on LunarLanderContinuous). notebooks/agents/ddpg-BipedalWalker-v3 (seed
-    # 1, 300k steps, 4,955 s) kept the actor of step 260k (evaluation 122.9): 74.97 over 100
-    # test episodes. Its evaluations swung between -164 and 123 to the end, and seed 0 with the
-    # same settings had not learnt by 129k steps (-100 to -145). With TD3's equal steps (1e-3),
-    # seed 0 kept an actor of step 120k that scored -82.03; TD3 walked by 160k.
-    "BipedalWalker-v3": {**WALKER_SETTINGS, "total_steps": 300_000, "actor_learning_rate": 1e-4},
-    # Every run tried falls. Seed 0 with these settings and 20 evaluation episodes, stopped at
-    # 464k steps (about 6,640 s on one core), kept the actor of step 200k: -94.13 over 100 test
-    # episodes, below the comparison report's -25.61. With actor_learning_rate=1e-4, seeds 1
-    # and 2 (stopped at 315k and 298k steps, 3,864 and 3,681 s) kept actors that test -91.66
-    # and -104.20. The shipped notebooks/agents/ddpg-BipedalWalkerHardcore-v3 is a curriculum
-    # that did no better than its start: from the plain walker's actor
-    # (init_from=notebooks/agents/ddpg-BipedalWalker-v3, critic_warmup_steps=20_000,
-    # actor_learning_rate=1e-4, seed 0, 360k steps, 4,010 s; the loaded actor itself scores
-    # -78.74 over the 100 hardcore test episodes) no evaluation rose much above the loaded
-    # actor's (-84.5 at 20k; the best, -83.0 at 160k, tests -87.42).
-    "BipedalWalkerHardcore-v3": {**WALKER_SETTINGS, "total_steps": 1_000_000},
-    # The racetrack paper's environment, trained with 3 other vehicles as the paper did: its
-    # DDPG's two layers of 256 and minibatches of 64, with the discount its PPO used (0.9;
-    # lesson 08's PPO plateaued lower with 0.99) and Lillicrap et al.'s steps (1e-4 actor,
-    # 1e-3 critic). notebooks/agents/ddpg-LapRacetrack-v0 (seed 0, 100k steps, 2,126 s; the
-    # last evaluation, 151.7, was the best): 156.6 / 141.9 / 105.0 with 0 / 3 / 8 other
-    # vehicles over 100 test episodes each (the paper's DDPG: 142 / 38 / 38).
-    "rlcourse/LapRacetrack-v0": {"total_steps": 100_000, "learning_starts": 2_000,
-                                 "gamma": 0.9, "actor_learning_rate": 1e-4, "batch_size": 64,
-                                 "buffer_size": 100_000, "actor_hidden_sizes": [256, 256],
-                                 "critic_hidden_sizes": [256, 256], "eval_interval": 5_000,
-                                 "eval_episodes": 10},
-}
+DEFAULTS: dict[str, dict] = defaults("ddpg")
 
 
 # --- the networks and one update ---------------------------------------------------------------

@@ -189,81 +189,11 @@ class DQNConfig:
 ACTION_SPACES = ("discrete",)
 """DQN picks ``argmax_a Q(s, a)`` over a finite set of actions."""
 
-# Tuned defaults per environment (measured on a 2-core CPU; see benchmarks/dqn_vs_sb3.py and
-# the commands that made notebooks/agents/); anything not listed keeps the dataclass default.
-_LUNAR_LANDER_SETTINGS: dict = {"total_steps": 500_000, "num_envs": 4, "learning_rate": 5e-4,
-                                "batch_size": 128, "buffer_size": 200_000,
-                                "learning_starts": 10_000, "train_freq": 4, "gradient_steps": 1,
-                                "target_update_interval": 1_000, "exploration_fraction": 0.1,
-                                "exploration_final_eps": 0.02, "hidden_sizes": [256, 256],
-                                "double": True, "n_step": 3, "anneal_lr": True}
-# The DQN/A3C/DDPG comparison report's discrete walker (81 actions, 4 stacked observations):
-# LunarLander's settings with a larger memory over 1.5M steps, the greedy policy kept from 15
-# evaluations of 30 episodes. Seed 0 (notebooks/agents/dqn-BipedalWalkerDiscrete-v0): 277.65
-# over 100 greedy test episodes (the report's DQN: 184.08), 3,325 s on one core; the network
-# kept is step 200k's (279.2 in its evaluation), the later ones scored 7 to 242.
-_DISCRETE_WALKER_SETTINGS: dict = {**_LUNAR_LANDER_SETTINGS, "total_steps": 1_500_000,
-                                   "buffer_size": 500_000, "eval_interval": 100_000,
-                                   "eval_episodes": 30}
+# Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
+# data with each one's command, result and notes in rlcourse/hyperparameters/dqn.py.
+from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
 
-DEFAULTS: dict[str, dict] = {
-    # Greedy mean over 100 test episodes: 500 for each of seeds 0-4, keeping the best of the
-    # evaluations every 5k steps (the last network of seed 3 scores 374); the hard target
-    # copies (target_update_interval 500) solved only 2 of seeds 0-2.
-    "CartPole-v1": {"total_steps": 50_000, "num_envs": 4, "learning_rate": 1e-3,
-                    "batch_size": 64, "buffer_size": 50_000, "learning_starts": 1_000,
-                    "train_freq": 2, "gradient_steps": 1, "tau": 0.01,
-                    "exploration_fraction": 0.2, "exploration_final_eps": 0.02,
-                    "hidden_sizes": [256, 256], "double": True, "n_step": 3,
-                    "anneal_lr": True, "eval_interval": 5_000, "eval_episodes": 20,
-                    "stop_return": 500.0},
-    "LunarLander-v3": _LUNAR_LANDER_SETTINGS,
-    # Pipes passed on average over 100 greedy test episodes (evaluation seed 10000): seed 0
-    # 131.62 (the shipped agent), seed 1 99.42, seed 2 153.78; the DQN/A3C/DDPG comparison
-    # report: 109.54. The greedy policy peaks and falls again during training, so the best of
-    # 20 evaluations is kept.
-    "rlcourse/FlappyBirdVector-v0": {"total_steps": 500_000, "num_envs": 4,
-                                     "learning_rate": 1e-3, "batch_size": 128,
-                                     "buffer_size": 100_000, "learning_starts": 5_000,
-                                     "train_freq": 4, "target_update_interval": 1_000,
-                                     "exploration_fraction": 0.05,
-                                     "exploration_initial_eps": 0.1,
-                                     "exploration_final_eps": 0.0, "hidden_sizes": [128, 128],
-                                     "double": True, "n_step": 3, "anneal_lr": True,
-                                     "eval_interval": 25_000, "eval_episodes": 20},
-    # The first stage of the shipped pixel agent. Seed 0 (notebooks/agents/
-    # dqn-FlappyBirdPixels-v0-stage1): 300k steps in 113 minutes on one core of a 2-core CPU
-    # that was doing other work too, its 10 greedy evaluations included; the best of them came
-    # at 120k steps, and it passes 60.75 pipes over 100 test episodes. 50k frames of replay
-    # take 350 MB. The second stage (notebooks/agents/dqn-FlappyBirdPixels-v0) starts from it:
-    # --set init_from=notebooks/agents/dqn-FlappyBirdPixels-v0-stage1 --total-steps 100000
-    # --set learning_rate=1e-4 --set buffer_size=100000 --set exploration_initial_eps=0.01
-    # --set eval_interval=20000 --set eval_episodes=10 (its config.json records the command;
-    # 56 minutes beside another training): 156.13 pipes over the 100 test episodes, above the
-    # comparison report's 109.54. With a step of 5e-5 (stopped at 66k steps) its evaluations
-    # peaked higher, at 40k (892 against 720), but that run did not finish.
-    "rlcourse/FlappyBirdPixels-v0": {"total_steps": 300_000, "num_envs": 1,
-                                     "learning_rate": 2.5e-4, "batch_size": 32,
-                                     "buffer_size": 50_000, "learning_starts": 5_000,
-                                     "train_freq": 4, "target_update_interval": 1_000,
-                                     "exploration_fraction": 0.1,
-                                     "exploration_initial_eps": 0.1,
-                                     "exploration_final_eps": 0.0, "double": True,
-                                     "anneal_lr": True, "eval_interval": 30_000,
-                                     "eval_episodes": 5},
-    "rlcourse/BipedalWalkerDiscrete-v0": _DISCRETE_WALKER_SETTINGS,
-    # The same on the hardcore course, over 2M steps. Seed 0 (notebooks/agents/
-    # dqn-BipedalWalkerHardcoreDiscrete-v0): 14.84 over 100 greedy test episodes (the report's
-    # DQN: 72.13), 4,155 s on one core; its best evaluation came at 1.6M (44.0) and the last
-    # four scored 24 to 35. Over 1M steps the same settings scored -5.99; over 3M, -2.30
-    # (5,693 s; the network kept, from 2.7M steps, had the best evaluation, 45.7). A second
-    # stage from the shipped agent, as the pixel agent's (init_from it, a step of 1e-4 annealed
-    # over 1.5M steps, exploration held at 0.02, evaluations of 100 episodes every 100k; 2,141
-    # s) did not learn further: its evaluations stayed between -26.5 and 27.0 (step 500k's,
-    # kept), and the kept network tests 5.74.
-    "rlcourse/BipedalWalkerHardcoreDiscrete-v0": {**_DISCRETE_WALKER_SETTINGS,
-                                                  "total_steps": 2_000_000},
-}
+DEFAULTS: dict[str, dict] = defaults("dqn")
 
 
 # --- the pieces of one update --------------------------------------------------------------

@@ -167,32 +167,11 @@ ACTION_SPACES = ("discrete", "box")
 """A categorical policy for ``Discrete`` actions, a Gaussian one (state-independent log-std)
 for a 1-D ``Box``."""
 
-# Tuned defaults per environment, measured on a 2-core CPU (see benchmarks/ppo_vs_sb3.py and the
-# command in each shipped run's config.json); anything not listed keeps the default.
-DEFAULTS: dict[str, dict] = {
-    "CartPole-v1": {"total_steps": 100_000, "num_envs": 8, "n_steps": 32, "batch_size": 256,
-                    "n_epochs": 20, "gamma": 0.98, "gae_lambda": 0.8, "learning_rate": 1e-3,
-                    "anneal_lr": True, "eval_interval": 5_000, "eval_episodes": 20,
-                    "stop_return": 500.0},
-    "LunarLander-v3": {"total_steps": 1_000_000, "num_envs": 16, "n_steps": 1024,
-                       "batch_size": 64, "n_epochs": 4, "gamma": 0.999, "gae_lambda": 0.98,
-                       "ent_coef": 0.01, "eval_interval": 50_000, "eval_episodes": 30},
-    "LunarLanderContinuous-v3": {"total_steps": 1_000_000, "num_envs": 16, "n_steps": 1024,
-                                 "batch_size": 64, "n_epochs": 4, "gamma": 0.999,
-                                 "gae_lambda": 0.98, "ent_coef": 0.01,
-                                 "eval_interval": 50_000, "eval_episodes": 30},
-    # The racetrack paper's environment, trained with 3 other vehicles as the paper did, with
-    # its PPO settings (config/params.yaml: gamma 0.9, learning rate 5e-4 decayed, 2,048-step
-    # rollouts, batches of 256, 10 epochs, entropy 0.001, two layers of 256, log-std -0.5); 4
-    # environments in worker processes. With gamma 0.99 (and 64-sample batches) the same budget
-    # plateaued near 85 (3 vehicles) instead of 125.
-    "rlcourse/LapRacetrack-v0": {"total_steps": 600_000, "num_envs": 4, "n_steps": 512,
-                                 "batch_size": 256, "n_epochs": 10, "gamma": 0.9,
-                                 "gae_lambda": 0.95, "learning_rate": 5e-4, "anneal_lr": True,
-                                 "ent_coef": 0.001, "hidden_sizes": [256, 256],
-                                 "value_hidden_sizes": [256, 256], "init_log_std": -0.5,
-                                 "eval_interval": 20_000, "eval_episodes": 10},
-}
+# Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
+# data with each one's command, result and notes in rlcourse/hyperparameters/ppo.py.
+from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
+
+DEFAULTS: dict[str, dict] = defaults("ppo")
 
 
 # --- the losses and one update -----------------------------------------------------------------

@@ -112,20 +112,11 @@ class ReinforceConfig:
 ACTION_SPACES = ("discrete", "box")
 """A categorical policy for ``Discrete`` actions, a Gaussian one for a 1-D ``Box``."""
 
-# Tuned defaults per environment (measured with benchmarks/reinforce_cartpole.py); anything
-# not listed keeps the dataclass default.
-DEFAULTS: dict[str, dict] = {
-    "CartPole-v1": {"total_steps": 300_000, "episodes_per_batch": 16, "alpha": 0.01,
-                    "baseline": True, "alpha_w": 0.01, "normalize_advantages": True,
-                    "anneal_alpha": True, "hidden_sizes": [32]},
-    "rlcourse/ShortCorridor-v0": {"total_steps": 20_000, "episodes_per_batch": 1,
-                                  "gamma": 1.0, "alpha": 2.0**-12, "optimizer": "sgd",
-                                  "hidden_sizes": []},
-    "rlcourse/ContinuousCartPole-v0": {"total_steps": 300_000, "episodes_per_batch": 16,
-                                       "alpha": 0.01, "baseline": True, "alpha_w": 0.01,
-                                       "normalize_advantages": True, "anneal_alpha": True,
-                                       "hidden_sizes": [32], "init_log_std": -0.5},
-}
+# Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
+# data with each one's command, result and notes in rlcourse/hyperparameters/reinforce.py.
+from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
+
+DEFAULTS: dict[str, dict] = defaults("reinforce")
 
 
 def reinforce_loss(log_probs: torch.Tensor, advantages: torch.Tensor,

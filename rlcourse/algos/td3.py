@@ -31,36 +31,11 @@ class TD3Config(ddpg.DDPGConfig):
 
 ACTION_SPACES = ddpg.ACTION_SPACES
 
-# Tuned defaults per environment (see the command in each shipped run's config.json).
-DEFAULTS: dict[str, dict] = {
-    # [64, 64] networks: RL Zoo's [400, 300] cost 4x the time per update here and scored the
-    # same (TD3 seed 0: -133.46 with [400, 300], -135.55 with [64, 64] over 100 test episodes).
-    "Pendulum-v1": {"total_steps": 20_000, "learning_starts": 1_000, "buffer_size": 200_000,
-                    "actor_hidden_sizes": [64, 64], "critic_hidden_sizes": [64, 64],
-                    "eval_interval": 2_000, "eval_episodes": 10},
-    # RL Zoo's settings (gamma 0.98, a memory of 200k, noise 0.1, 300k steps) with networks of
-    # [256, 256] instead of [400, 300] (about half the arithmetic per update); the greedy
-    # evaluations every 10k steps keep the best actor and stop at 250.
-    # notebooks/agents/td3-LunarLanderContinuous-v3 (seed 0): see lesson 07, section 7.
-    "LunarLanderContinuous-v3": {"total_steps": 300_000, "learning_starts": 10_000,
-                                 "gamma": 0.98, "buffer_size": 200_000,
-                                 "actor_hidden_sizes": [256, 256],
-                                 "critic_hidden_sizes": [256, 256], "eval_interval": 10_000,
-                                 "eval_episodes": 20, "stop_return": 250.0},
-    # The LunarLanderContinuous settings again, for 500k steps instead of RL Zoo's 1M: with
-    # [256, 256] networks an update takes 7 to 13 ms on one core (benchmarks/ddpg_speed.py, two
-    # machines), so 1M would not fit in 2 hours.
-    # notebooks/agents/td3-BipedalWalker-v3 (seed 0) was stopped by Ctrl-C at 261,499 steps
-    # (4,475 s on a shared machine) and kept the actor of step 220k: 273.46 over 100 test
-    # episodes. Nothing here depends on total_steps, so --total-steps 260000 trains it again.
-    "BipedalWalker-v3": {**ddpg.WALKER_SETTINGS, "total_steps": 500_000},
-    # The BipedalWalker settings on the hardcore course (stumps, pits and stairs; 2,000 steps
-    # before the time limit truncates). A budget of 1M steps is more than 2 hours here: the
-    # evaluations keep the best actor when Ctrl-C stops the run. notebooks/agents/
-    # td3-BipedalWalkerHardcore-v3 (seed 0) was stopped at 388,059 steps (6,466 s) and kept the
-    # actor of step 320k, which stands rather than walks: -13.00 over 100 test episodes.
-    "BipedalWalkerHardcore-v3": {**ddpg.WALKER_SETTINGS, "total_steps": 1_000_000},
-}
+# Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
+# data with each one's command, result and notes in rlcourse/hyperparameters/td3.py.
+from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
+
+DEFAULTS: dict[str, dict] = defaults("td3")
 
 
 def train(config: TD3Config, progress: bool | None = None,
