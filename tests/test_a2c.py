@@ -164,4 +164,4 @@ def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
     capsys.readouterr()
     assert main(["evaluate", str(run_dir), "--episodes", "10", "--seed", "10000", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["mean"] >= 180, summary  # 100 episodes: 206.39 (README); RL Zoo A2C 155.8
+    assert summary["mean"] >= 180, summary  # 100 episodes: 206.39 (RESULTS.md); RL Zoo A2C 155.8

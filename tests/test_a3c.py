@@ -346,7 +346,7 @@ def test_a3c_solves_cartpole_with_two_workers():
 
 
 @pytest.mark.parametrize(("env_id", "info_key", "at_least"), [
-    ("LunarLander-v3", None, 180),  # 100 episodes: 209.42 (README)
+    ("LunarLander-v3", None, 180),  # 100 episodes: 209.42 (RESULTS.md)
     # 100 episodes: 194.70, the first 10 of them 204.66; the run's greedy policies of its
     # first 900k steps, which fall, scored -87 to -123.
     ("rlcourse/BipedalWalkerDiscrete-v0", None, 150),

@@ -339,7 +339,7 @@ def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
     assert config["algo"] == "dqn" and config["env_id"] == "LunarLander-v3"
     assert main(["evaluate", str(run_dir), "--episodes", "10", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["mean"] >= 200, summary  # the full check: 100 episodes, see the README
+    assert summary["mean"] >= 200, summary  # the full check: 100 episodes, see RESULTS.md
 
 
 @pytest.mark.parametrize("name, episodes, least_mean_pipes", [

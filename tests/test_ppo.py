@@ -216,4 +216,4 @@ def test_shipped_lunar_lander_agents_load_and_land(env_id, floor, capsys):
     capsys.readouterr()
     assert main(["evaluate", str(run_dir), "--episodes", "10", "--seed", "10000", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["mean"] >= floor, summary  # 100 episodes: 265.12 and 275.63 (README)
+    assert summary["mean"] >= floor, summary  # 100 episodes: 265.12 and 275.63 (RESULTS.md)

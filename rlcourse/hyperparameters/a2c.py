@@ -16,10 +16,10 @@ TUNED: dict[str, Tuned] = {
         result="500.0 +- 0.0 over 100 greedy test episodes (evaluation seed 10000) for each of "
                "seeds 0-4",
         agent="notebooks/agents/comparison-CartPole-v1/a2c-seed0",
-        notes="The run shown is seed 0 of lesson 09's CartPole sweep. The training itself is "
-              "not stable: the rolling mean of training episodes rises to 500 and falls again "
-              "(seed 0 ends at 209), and keeping the best evaluated network is what makes "
-              "every seed's agent solve the task."),
+        notes="The run shown is seed 0 of lesson 09's CartPole sweep. The training itself is not "
+              "stable: the rolling mean of training episodes rises to 500 and falls again (seed 0 "
+              "ends at 209), and keeping the best evaluated network is what makes every seed's "
+              "agent solve the task."),
     "LunarLander-v3": Tuned(
         settings={"total_steps": 4_000_000, "num_envs": 16, "n_steps": 16,
                   "gamma": 0.99, "gae_lambda": 0.95, "learning_rate": 3e-4,
@@ -28,13 +28,13 @@ TUNED: dict[str, Tuned] = {
         command="rlcourse train a2c --env LunarLander-v3 --seed 1 --out /tmp/runs/a2c-ll-i1 "
                 "--total-steps 4000000 --set learning_rate=3e-4 --set gamma=0.99 --set "
                 "eval_interval=20000 --set eval_episodes=30 --no-progress",
-        result="206.39 +- 52.06 over 100 greedy test episodes (evaluation seed 10000), seed 1; "
-               "seeds 0 and 2 with the same command: 193.85 and 167.53 (RL Zoo's A2C, 200k "
-               "steps on v2: 155.8)",
+        result="206.39 +- 52.06 (min -13.66, max 282.50) over 100 greedy test episodes (evaluation "
+               "seed 10000), seed 1; seeds 0 and 2 with the same command: 193.85 +- 51.64 and "
+               "167.53 +- 77.40 (RL Zoo's A2C, 200k steps on v2: 155.8 +- 80.4)",
         agent="notebooks/agents/a2c-LunarLander-v3",
         notes="The shipped agent is the best of the three seeds trained, so read 200 as that "
               "seed's result. Training improves until about 2M steps and then falls away, so "
-              "30-episode greedy evaluations every 20k steps pick the network to keep. "
-              "Observation normalisation with gamma 0.995 peaked sooner (400k steps), then "
-              "collapsed; its best test was 185.44."),
+              "30-episode greedy evaluations every 20k steps pick the network to keep. Observation "
+              "normalisation with gamma 0.995 peaked sooner (400k steps), then collapsed; its best "
+              "test was 185.44."),
 }

@@ -46,39 +46,36 @@ TUNED: dict[str, Tuned] = {
                 "gae_lambda=0.95 --set ent_coef=0.001 --set max_grad_norm=0.5 --set "
                 "eval_interval=50000 --set eval_episodes=20 --out /tmp/runs/a3c-ll-s0 "
                 "--no-progress",
-        result="209.42 +- 67.93 (min -14.26, max 280.70) over 100 greedy test episodes "
-               "(evaluation seed 10000), seed 0, 2 workers (the DQN/A3C/DDPG comparison "
-               "report's A3C: -18.23)",
+        result="209.42 +- 67.93 (min -14.26, max 280.70) over 100 greedy test episodes (evaluation "
+               "seed 10000), seed 0, 2 workers (the DQN/A3C/DDPG comparison report's A3C: -18.23)",
         agent="notebooks/agents/a3c-LunarLander-v3",
-        notes="The greedy score peaked at 550k steps (170.7 over 20 evaluation episodes), "
-              "about 5 minutes in, and then fell away for good, so the evaluations every 50k "
-              "steps pick the network to keep."),
+        notes="The greedy score peaked at 550k steps (170.7 over 20 evaluation episodes), about 5 "
+              "minutes in, and then fell away for good, so the evaluations every 50k steps pick "
+              "the network to keep."),
     "rlcourse/BipedalWalkerDiscrete-v0": Tuned(
         settings=DISCRETE_WALKER,
-        command="rlcourse train a3c --env rlcourse/BipedalWalkerDiscrete-v0 --workers 2 --seed "
-                "0 --total-steps 4500000 --set t_max=32 --set learning_rate=2e-4 --set "
-                "optimizer=adam --set gae_lambda=0.95 --set ent_coef=0.01 --set "
-                "max_grad_norm=0.5 --set eval_interval=100000 --set eval_episodes=20 --out "
-                "runs/bwd45 --no-progress",
+        command="rlcourse train a3c --env rlcourse/BipedalWalkerDiscrete-v0 --workers 2 --seed 0 "
+                "--total-steps 4500000 --set t_max=32 --set learning_rate=2e-4 --set "
+                "optimizer=adam --set gae_lambda=0.95 --set ent_coef=0.01 --set max_grad_norm=0.5 "
+                "--set eval_interval=100000 --set eval_episodes=20 --out runs/bwd45 --no-progress",
         result="194.70 +- 136.19 (min -60.46, max 319.68) over 100 greedy test episodes "
                "(evaluation seed 10000), seed 0, 2 workers, above the DQN/A3C/DDPG comparison "
-               "report's A3C (185.33) by less than the standard error of a 100-episode mean "
-               "(about 14)",
+               "report's A3C (185.33) by less than the standard error of a 100-episode mean (about "
+               "14)",
         agent="notebooks/agents/a3c-BipedalWalkerDiscrete-v0",
-        notes="The comparison report's setup: 81 discrete actions, 3 levels per torque, the "
-              "last 4 observations stacked. Ten times LunarLander's entropy bonus keeps the "
-              "81-way softmax trying actions through the first million steps, in which every "
-              "greedy policy falls or stands still. The evaluations are noisy (20 episodes; "
-              "-110 to 149 between 1.3M and 4M steps); the network kept, step 4.1M's (217), "
-              "walks the whole course in half its test episodes (52 score above 300, 11 end "
-              "below zero). A 10M-step run kept the old way, before evaluations played a "
-              "frozen copy of the shared network, tested 91.43 (its kept evaluation 177.9). "
-              "One worker with the step annealed to 0 over 4.5M steps did worse (best "
-              "evaluation 109.8)."),
+        notes="The comparison report's setup: 81 discrete actions, 3 levels per torque, the last 4 "
+              "observations stacked. Ten times LunarLander's entropy bonus keeps the 81-way "
+              "softmax trying actions through the first million steps, in which every greedy "
+              "policy falls or stands still. The evaluations are noisy (20 episodes; -110 to 149 "
+              "between 1.3M and 4M steps); the network kept, step 4.1M's (217), walks the whole "
+              "course in half its test episodes (52 score above 300, 11 end below zero). A "
+              "10M-step run kept the old way, before evaluations played a frozen copy of the "
+              "shared network, tested 91.43 (its kept evaluation 177.9). One worker with the step "
+              "annealed to 0 over 4.5M steps did worse (best evaluation 109.8)."),
     "rlcourse/BipedalWalkerHardcoreDiscrete-v0": Tuned(
         settings=HARDCORE_WALKER,
-        command="rlcourse train a3c --env rlcourse/BipedalWalkerHardcoreDiscrete-v0 --workers "
-                "1 --seed 0 --total-steps 7000000 --set "
+        command="rlcourse train a3c --env rlcourse/BipedalWalkerHardcoreDiscrete-v0 --workers 1 "
+                "--seed 0 --total-steps 7000000 --set "
                 "init_from=notebooks/agents/a3c-BipedalWalkerDiscrete-v0 --set t_max=32 --set "
                 "learning_rate=3e-4 --set anneal_lr=true --set optimizer=adam --set "
                 "gae_lambda=0.95 --set ent_coef=0.01 --set max_grad_norm=0.5 --set "
@@ -87,18 +84,18 @@ TUNED: dict[str, Tuned] = {
                "episodes (evaluation seed 10000), seed 0, one worker, below the DQN/A3C/DDPG "
                "comparison report's A3C (24.47), above its DDPG (-25.61)",
         agent="notebooks/agents/a3c-BipedalWalkerHardcoreDiscrete-v0",
-        notes="A curriculum: the run starts from the discrete walker's agent (init_from), "
-              "which walks the plain course but mostly falls on this one (-67.15 +- 28.88 over "
-              "the same 100 hardcore test episodes, max 88.32). Trained on one core while DDPG "
-              "trained on the other. A step of 3e-4 annealed to 0, and evaluations of 50 "
-              "episodes every 300k, which scored -64 to 3 up to 5.7M, 11.0 at 6.0M (the "
-              "network kept), then -12 to 2. 1 test episode scores above 300 and 3 above 250, "
-              "37 end above zero and 35 below -50. Before it, two workers at a constant 2e-4 "
-              "for 12M steps (4,517 s) kept a network (step 9.6M's) that tested -14.98. A "
-              "second stage from the shipped agent (init_from it, a step of 1.5e-4 annealed "
-              "over 6M steps, otherwise the same) was stopped at 2.2M steps: no evaluation "
-              "after its first (300k) beat it. From scratch, with one worker for 1.8M steps "
-              "(1,767 s), the walker's settings never stopped falling (-90 to -123)."),
+        notes="A curriculum: the run starts from the discrete walker's agent (init_from), which "
+              "walks the plain course but mostly falls on this one (-67.15 +- 28.88 over the same "
+              "100 hardcore test episodes, max 88.32). Trained on one core while DDPG trained on "
+              "the other. A step of 3e-4 annealed to 0, and evaluations of 50 episodes every 300k, "
+              "which scored -64 to 3 up to 5.7M, 11.0 at 6.0M (the network kept), then -12 to 2. 1 "
+              "test episode scores above 300 and 3 above 250, 37 end above zero and 35 below -50. "
+              "Before it, two workers at a constant 2e-4 for 12M steps (4,517 s) kept a network "
+              "(step 9.6M's) that tested -14.98. A second stage from the shipped agent (init_from "
+              "it, a step of 1.5e-4 annealed over 6M steps, otherwise the same) was stopped at "
+              "2.2M steps: no evaluation after its first (300k) beat it. From scratch, with one "
+              "worker for 1.8M steps (1,767 s), the walker's settings never stopped falling (-90 "
+              "to -123)."),
     "BipedalWalker-v3": Tuned(
         settings={**DISCRETE_WALKER, "total_steps": 2_500_000,
                   "ent_coef": 0.0, "init_log_std": -0.5},
@@ -110,11 +107,10 @@ TUNED: dict[str, Tuned] = {
         result="190.18 +- 114.35 (min -52.03, max 302.53) over 100 greedy test episodes "
                "(evaluation seed 10000), seed 0, 2 workers; the report has no such cell",
         agent="notebooks/agents/a3c-BipedalWalker-v3",
-        notes="The Gaussian policy on the walker's own four torques, beside the discrete "
-              "walker: no entropy bonus, and a standard deviation starting at exp(-0.5) = 0.61 "
-              "of the unit torque range. The last evaluation (2.5M steps, 219 over 20 "
-              "episodes) was the best and is the network kept, so a longer run may do "
-              "better."),
+        notes="The Gaussian policy on the walker's own four torques, beside the discrete walker: "
+              "no entropy bonus, and a standard deviation starting at exp(-0.5) = 0.61 of the unit "
+              "torque range. The last evaluation (2.5M steps, 219 over 20 episodes) was the best "
+              "and is the network kept, so a longer run may do better."),
     "rlcourse/FlappyBirdVector-v0": Tuned(
         settings={**LUNAR_LANDER, "total_steps": 12_000_000,
                   "workers": 4, "learning_rate": 3e-4, "anneal_lr": True,
@@ -128,8 +124,8 @@ TUNED: dict[str, Tuned] = {
                 "value_hidden_sizes=128,128 --set eval_interval=100000 --set eval_episodes=10 "
                 "--out runs/flappy12m --no-progress",
         result="169.03 +- 93.92 pipes passed (min 4, max 264, the 10,000-frame cap) over 100 "
-               "greedy test episodes (evaluation seed 10000), seed 0, 4 workers on 2 cores, "
-               "above the DQN/A3C/DDPG comparison report's A3C (109.78)",
+               "greedy test episodes (evaluation seed 10000), seed 0, 4 workers on 2 cores, above "
+               "the DQN/A3C/DDPG comparison report's A3C (109.78)",
         agent="notebooks/agents/a3c-FlappyBirdVector-v0",
         notes="Flappy Bird from the game's 12 features. One worker (entropy 0.01) collapsed to "
               "never flapping, and two (entropy 0.03) to flapping half the time, both within "
@@ -146,18 +142,18 @@ TUNED: dict[str, Tuned] = {
                   "init_log_std": -0.5, "eval_interval": 20_000,
                   "eval_episodes": 10},
         command="rlcourse train a3c --env rlcourse/LapRacetrack-v0 --workers 1 --seed 0 "
-                "--total-steps 400000 --set t_max=32 --set gamma=0.9 --set gae_lambda=0.95 "
-                "--set learning_rate=5e-4 --set anneal_lr=true --set optimizer=adam --set "
-                "ent_coef=0.0 --set max_grad_norm=0.5 --set hidden_sizes=256,256 --set "
+                "--total-steps 400000 --set t_max=32 --set gamma=0.9 --set gae_lambda=0.95 --set "
+                "learning_rate=5e-4 --set anneal_lr=true --set optimizer=adam --set ent_coef=0.0 "
+                "--set max_grad_norm=0.5 --set hidden_sizes=256,256 --set "
                 "value_hidden_sizes=256,256 --set init_log_std=-0.5 --set eval_interval=20000 "
                 "--set eval_episodes=10 --out runs/a3c-rt-a --no-progress",
         result="159.6 / 125.7 / 69.4 with 0 / 3 / 8 other vehicles over 100 test episodes each, "
                "seed 0, one worker (the racetrack paper's A3C, 8 and 16 workers: 92 / 92 / 29)",
         agent="notebooks/agents/a3c-LapRacetrack-v0",
-        notes="The racetrack paper's environment, trained with 3 other vehicles as the paper "
-              "did, with lesson 08's PPO settings where A3C has them: gamma 0.9, lambda 0.95, "
-              "a step of 5e-4 annealed to 0 as in Mnih et al., two layers of 256, log-std "
-              "-0.5, no entropy bonus. One worker is pinned, so that the plain command repeats "
-              "the shipped run on any machine (--workers still overrides it); the other core "
-              "trained the DDPG walker meanwhile."),
+        notes="The racetrack paper's environment, trained with 3 other vehicles as the paper did, "
+              "with lesson 08's PPO settings where A3C has them: gamma 0.9, lambda 0.95, a step of "
+              "5e-4 annealed to 0 as in Mnih et al., two layers of 256, log-std -0.5, no entropy "
+              "bonus. One worker is pinned, so that the plain command repeats the shipped run on "
+              "any machine (--workers still overrides it); the other core trained the DDPG walker "
+              "meanwhile."),
 }

@@ -1,2 +1,3 @@
-"""Maintainer tools: executing the lecture notebooks (``execute_notebooks``), and keeping the
-shipped agents small (``half_precision`` for weights, ``compress_logs`` for training logs)."""
+"""Maintainer tools: executing the lecture notebooks (``execute_notebooks``), keeping the
+shipped agents small (``half_precision`` for weights, ``compress_logs`` for training logs), and
+writing RESULTS.md from the files that hold its numbers (``results``)."""

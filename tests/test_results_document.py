@@ -1,0 +1,65 @@
+"""RESULTS.md is what `python -m rlcourse.tools.results` writes from the repository's files, and
+README.md stays a short front door that links it."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from rlcourse.tools import results
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+
+
+def test_results_md_is_up_to_date(capsys):
+    assert results.main(["--check"]) == 0, (
+        "RESULTS.md differs from what its files give: run `python -m rlcourse.tools.results`")
+    assert capsys.readouterr().err == ""
+
+
+def test_check_fails_in_one_line_on_a_stale_or_missing_page(tmp_path, capsys):
+    stale = tmp_path / "RESULTS.md"
+    stale.write_text(results.render().replace("| DQN |", "| DQN (edited) |", 1))
+    assert results.main(["--check", "--out", str(stale)]) == 1
+    message = capsys.readouterr().err
+    assert message.count("\n") == 1 and "python -m rlcourse.tools.results" in message
+    assert results.main(["--check", "--out", str(tmp_path / "missing.md")]) == 1
+    capsys.readouterr()
+    assert results.main(["--out", str(stale)]) == 0
+    assert results.main(["--check", "--out", str(stale)]) == 0
+
+
+def test_results_md_carries_every_run_sweep_and_table():
+    text = (ROOT / "RESULTS.md").read_text()
+    for config in sorted((ROOT / "notebooks" / "agents").glob("*/config.json")):
+        assert f"`notebooks/agents/{config.parent.name}`" in text, config.parent.name
+    for summary in sorted((ROOT / "notebooks" / "agents").glob("comparison-*/summary.json")):
+        assert f"`notebooks/agents/{summary.parent.name}`" in text, summary.parent.name
+    for heading in ("## The DQN/A3C/DDPG comparison report's Table 1",
+                    "## The racetrack paper's Table IV", "## Half-precision weights"):
+        assert heading in text
+
+
+def test_hand_written_prose_of_the_tool_has_no_numbers():
+    """Numbers on the page come from files; the tool's own sentences name things only
+    (lessons, tables, figures, algorithms and commands may carry digits)."""
+    texts = [results.INTRO, results.AGENTS_TEXT, results.TABLE_1_TEXT, results.TABLE_IV_TEXT,
+             results.SWEEPS_TEXT, results.ELSEWHERE_TEXT, *(w for w, _ in results.ELSEWHERE)]
+    for text in texts:
+        text = re.sub(r"`[^`]*`", "", text)
+        text = re.sub(r"\b(?:Tables?|[Ll]essons?|Figures?|Example)\s+[\dIVX.]+"
+                      r"(?:\s+and\s+[\dIVX.]+)?", "", text)
+        text = re.sub(r"\b(?:TD3|A2C|A3C|float16|float32|Stable-Baselines3)\b", "", text)
+        assert not re.search(r"\d", text), text
+
+
+def test_readme_is_a_short_front_door_that_links_results():
+    text = README.read_text()
+    assert len(text.splitlines()) < 250
+    assert "](RESULTS.md)" in text
+    for command in ("make course", "make test"):
+        assert f"\n{command} " in text
+    makefile = (ROOT / "Makefile").read_text()
+    assert "\ncourse: setup\n" in makefile and "\ntest: setup\n" in makefile
+    assert "## Measured results" not in text
