@@ -43,6 +43,7 @@ from rlcourse.algos.on_policy import (
 )
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn
+from rlcourse.hyperparameters import defaults
 from rlcourse.networks import ActorCritic
 from rlcourse.training import (
     Callbacks,
@@ -123,7 +124,6 @@ ACTION_SPACES = ("discrete", "box")
 
 # Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
 # data with each one's command, result and notes in rlcourse/hyperparameters/a2c.py.
-from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
 
 DEFAULTS: dict[str, dict] = defaults("a2c")
 

@@ -65,6 +65,7 @@ from rlcourse.algos.on_policy import (
 )
 from rlcourse.envs.vector import check_env_id, make_vector_env
 from rlcourse.evaluation import ActFn
+from rlcourse.hyperparameters import defaults
 from rlcourse.networks import ActorCritic, ActorCriticSpec
 from rlcourse.runs import EpisodeLog
 from rlcourse.seeding import seed_everything
@@ -151,7 +152,6 @@ ACTION_SPACES = ("discrete", "box")
 
 # Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
 # data with each one's command, result and notes in rlcourse/hyperparameters/a3c.py.
-from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
 
 DEFAULTS: dict[str, dict] = defaults("a3c")
 

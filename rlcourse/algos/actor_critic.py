@@ -53,6 +53,7 @@ from rlcourse.advantages import td_errors
 from rlcourse.algos.base import initial_weights, make_checkpoint, policy_act_fn_from_checkpoint
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate, policy_act_fn
+from rlcourse.hyperparameters import defaults
 from rlcourse.networks import Policy, PolicySpec, ValueNetwork, build_policy, mlp, policy_spec_for
 from rlcourse.returns import batched_discounted_returns
 from rlcourse.runs import EpisodeLog
@@ -114,7 +115,6 @@ ACTION_SPACES = ("discrete",)
 
 # Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
 # data with each one's command, result and notes in rlcourse/hyperparameters/actor_critic.py.
-from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
 
 DEFAULTS: dict[str, dict] = defaults("actor-critic")
 

@@ -55,6 +55,7 @@ from torch import nn
 from rlcourse.algos.base import initial_weights, make_checkpoint, network_entry
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate
+from rlcourse.hyperparameters import defaults
 from rlcourse.networks import DeterministicActor, QCritic, observation_dim
 from rlcourse.replay import ReplayBuffer, ReplaySample, valid_transitions
 from rlcourse.runs import EpisodeLog
@@ -154,7 +155,6 @@ ACTION_SPACES = ("box",)
 
 # Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
 # data with each one's command, result and notes in rlcourse/hyperparameters/ddpg.py.
-from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
 
 DEFAULTS: dict[str, dict] = defaults("ddpg")
 

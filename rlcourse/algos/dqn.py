@@ -57,6 +57,7 @@ import rlcourse.envs.flappy  # noqa: F401  (registers the course's Flappy Bird i
 from rlcourse.algos.base import initial_weights, make_checkpoint, network_entry
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate
+from rlcourse.hyperparameters import defaults
 from rlcourse.networks import QNetwork, q_network_spec_for
 from rlcourse.replay import (
     FrameStackReplay,
@@ -161,7 +162,6 @@ ACTION_SPACES = ("discrete",)
 
 # Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
 # data with each one's command, result and notes in rlcourse/hyperparameters/dqn.py.
-from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
 
 DEFAULTS: dict[str, dict] = defaults("dqn")
 

@@ -51,6 +51,7 @@ from rlcourse.algos.on_policy import (
 )
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn
+from rlcourse.hyperparameters import defaults
 from rlcourse.networks import ActorCritic
 from rlcourse.training import (
     Callbacks,
@@ -150,7 +151,6 @@ for a 1-D ``Box``."""
 
 # Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
 # data with each one's command, result and notes in rlcourse/hyperparameters/ppo.py.
-from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
 
 DEFAULTS: dict[str, dict] = defaults("ppo")
 

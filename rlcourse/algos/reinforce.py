@@ -34,6 +34,7 @@ import torch
 from rlcourse.algos.base import initial_weights, make_checkpoint, policy_act_fn_from_checkpoint
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate, policy_act_fn
+from rlcourse.hyperparameters import defaults
 from rlcourse.networks import (
     Policy,
     PolicySpec,
@@ -109,7 +110,6 @@ ACTION_SPACES = ("discrete", "box")
 
 # Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
 # data with each one's command, result and notes in rlcourse/hyperparameters/reinforce.py.
-from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
 
 DEFAULTS: dict[str, dict] = defaults("reinforce")
 

@@ -15,6 +15,7 @@ from typing import Any
 
 from rlcourse.algos import ddpg
 from rlcourse.evaluation import ActFn
+from rlcourse.hyperparameters import defaults
 from rlcourse.training import Callbacks
 
 
@@ -32,7 +33,6 @@ ACTION_SPACES = ddpg.ACTION_SPACES
 
 # Tuned defaults per environment (anything not listed keeps the dataclass default), kept as
 # data with each one's command, result and notes in rlcourse/hyperparameters/td3.py.
-from rlcourse.hyperparameters import defaults  # noqa: E402  (beside its one use)
 
 DEFAULTS: dict[str, dict] = defaults("td3")
 
