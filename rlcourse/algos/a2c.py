@@ -23,39 +23,26 @@ One iteration, top to bottom:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
 from rlcourse.advantages import generalized_advantages
 from rlcourse.algos.on_policy import (
+    OnPolicyConfig,
     Rollout,
     TrainResult,
     actor_critic_act_fn_from_checkpoint,
     actor_critic_from_checkpoint,
-    actor_critic_spec,
-    build_actor_critic,
     collect_rollout,
-    keep_best_actor_critic,
+    train_on_rollouts,
 )
-from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn
 from rlcourse.hyperparameters import defaults
 from rlcourse.networks import ActorCritic
-from rlcourse.training import (
-    Callbacks,
-    RunConfig,
-    RunningMeanStd,
-    TrainingSession,
-    UpdateLog,
-    VectorStepper,
-    annealed,
-    explained_variance,
-    set_learning_rate,
-)
+from rlcourse.training import Callbacks, explained_variance
 
 __all__ = ["A2CConfig", "ACTION_SPACES", "DEFAULTS", "Rollout", "TrainResult", "a2c_loss",
            "a2c_update", "act_fn_from_checkpoint", "actor_critic_from_checkpoint",
@@ -63,59 +50,30 @@ __all__ = ["A2CConfig", "ACTION_SPACES", "DEFAULTS", "Rollout", "TrainResult", "
 
 
 @dataclass
-class A2CConfig(RunConfig):
+class A2CConfig(OnPolicyConfig):
     """Hyperparameters of A2C. Names follow Stable-Baselines3 (the paper's in the notes); the
-    settings every algorithm has (seed, budget, evaluation, ...) are ``RunConfig``'s."""
+    settings every actor-critic has are ``OnPolicyConfig``'s, those of every run
+    ``RunConfig``'s."""
 
     total_steps: int = 500_000
     num_envs: int = 8
     """Environments stepped in lockstep (the paper's actor-learner threads, synchronised)."""
     n_steps: int = 5
     """t_max: steps of each environment per rollout."""
-    gamma: float = 0.99
-    gae_lambda: float = 1.0
-    """1: the paper's n-step returns; below 1, GAE(lambda)."""
-    learning_rate: float = 7e-4
     optimizer: str = "rmsprop"
     """``rmsprop`` (the paper's, with SB3's alpha 0.99 and eps 1e-5) or ``adam``."""
-    ent_coef: float = 0.0
-    """c_H, the weight of the entropy bonus."""
-    vf_coef: float = 0.5
-    """c_v, the weight of the value loss."""
-    max_grad_norm: float = 0.5
-    """Clip the gradient's norm to this value (0 = no clipping)."""
-    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
-    """The policy's MLP (and the shared trunk, with ``shared_trunk``)."""
-    value_hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
-    """The critic's MLP when the trunks are separate."""
-    activation: str = "tanh"
-    shared_trunk: bool = False
     normalize_advantage: bool = False
     """Standardise the advantages of each rollout."""
-    init_log_std: float = 0.0
-    """Initial log standard deviation of a Gaussian policy (continuous actions)."""
     normalize_observations: bool = False
     """Standardise observations with running statistics (saved with the agent)."""
-    anneal_lr: bool = False
-    """Decay the learning rate linearly to 0 over ``total_steps``."""
 
     def checks(self) -> list[tuple[bool, str]]:
-        """A2C's own settings' ranges (``RunConfig.validate`` runs them)."""
+        """A2C's own settings' ranges, after the shared ones."""
         return [
+            *super().checks(),
             (self.num_envs >= 1, "num_envs must be at least 1"),
             (self.n_steps >= 1, "n_steps must be at least 1"),
-            (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
-            (0.0 <= self.gae_lambda <= 1.0, "gae_lambda must lie in [0, 1]"),
-            (self.learning_rate > 0, "learning_rate must be positive"),
             (self.optimizer in ("rmsprop", "adam"), "optimizer must be 'rmsprop' or 'adam'"),
-            (self.ent_coef >= 0, "ent_coef must be non-negative"),
-            (self.vf_coef >= 0, "vf_coef must be non-negative"),
-            (self.max_grad_norm >= 0, "max_grad_norm must be non-negative"),
-            (self.activation in ("tanh", "relu"), "activation must be 'tanh' or 'relu'"),
-            (all(h > 0 for h in self.hidden_sizes + self.value_hidden_sizes),
-             "hidden_sizes must be positive"),
-            (not self.shared_trunk or len(self.hidden_sizes) >= 1,
-             "shared_trunk needs at least one hidden layer"),
         ]
 
 
@@ -210,7 +168,8 @@ def make_optimizer(model: nn.Module, config: A2CConfig) -> torch.optim.Optimizer
 
 def train(config: A2CConfig, progress: bool | None = None, callbacks: Callbacks | None = None,
           update_fn: UpdateFn | None = None) -> TrainResult:
-    """Train an actor-critic with A2C.
+    """Train an actor-critic with A2C: roll out ``n_steps`` steps of ``num_envs``
+    environments, one ``a2c_update`` on the rollout, repeat (``on_policy.train_on_rollouts``).
 
     Args:
         config: hyperparameters (validated first).
@@ -218,36 +177,8 @@ def train(config: A2CConfig, progress: bool | None = None, callbacks: Callbacks 
         callbacks: the runtime hooks (``rlcourse.training.Callbacks``).
         update_fn: replaces ``a2c_update`` (a student's update step); see ``UpdateFn``.
     """
-    update = update_fn or a2c_update
-    with TrainingSession(f"a2c {config.env_id}", config, progress, callbacks) as session:
-        envs = session.closing(make_vector_env(config.env_id, config.num_envs))
-        observation_space, action_space = envs.single_observation_space, envs.single_action_space
-        spec = actor_critic_spec(observation_space, action_space, config)
-        model = build_actor_critic(spec, config, "a2c")
-        optimizer = make_optimizer(model, config)
-        stepper = VectorStepper(envs, config.seed, obs_dtype=np.float32)
-        normalizer = (RunningMeanStd((spec.policy.obs_dim,))
-                      if config.normalize_observations else None)
-        _, kept = keep_best_actor_critic(session, model, spec, observation_space, action_space,
-                                         normalizer, "a2c")
-        updates = UpdateLog()
-
-        while stepper.steps < config.total_steps:
-            # 1. Roll out n_steps steps of every environment.
-            before = stepper.steps
-            rollout = collect_rollout(stepper, model, config.n_steps, action_space, normalizer)
-            # 2. One update on it.
-            if config.anneal_lr:
-                set_learning_rate(optimizer, annealed(config.learning_rate, before,
-                                                      config.total_steps))
-            updates.add(stepper.steps, update(model, optimizer, rollout, config))
-            # 3. Report, and now and then evaluate the greedy policy.
-            if session.report(stepper.steps, stepper.log):
-                break
-        if session.finish(stepper.steps, restore=model.load_state_dict) is not None:
-            normalizer = kept.kept
-    return TrainResult(model=model, log=stepper.log, config=config, spec=spec, updates=updates,
-                       normalizer=normalizer, algo="a2c", **session.outcome())
+    return train_on_rollouts("a2c", config, progress, callbacks, update_fn or a2c_update,
+                             make_optimizer=lambda model: make_optimizer(model, config))
 
 
 # --- rebuilding a trained agent --------------------------------------------------------------

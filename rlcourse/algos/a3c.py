@@ -42,7 +42,7 @@ import signal
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -54,6 +54,7 @@ from rlcourse.advantages import generalized_advantages
 from rlcourse.algos.a2c import a2c_loss
 from rlcourse.algos.base import TrainingFailed
 from rlcourse.algos.on_policy import (
+    OnPolicyConfig,
     Rollout,
     TrainResult,
     actor_critic_act_fn_from_checkpoint,
@@ -71,7 +72,6 @@ from rlcourse.runs import EpisodeLog
 from rlcourse.seeding import seed_everything
 from rlcourse.training import (
     Callbacks,
-    RunConfig,
     TrainingSession,
     UpdateLog,
     VectorStepper,
@@ -86,8 +86,9 @@ START_METHOD = "fork"
 
 
 @dataclass
-class A3CConfig(RunConfig):
-    """Hyperparameters of A3C (the paper's names in the notes)."""
+class A3CConfig(OnPolicyConfig):
+    """Hyperparameters of A3C (the paper's names in the notes); the settings every
+    actor-critic has are ``OnPolicyConfig``'s, those of every run ``RunConfig``'s."""
 
     total_steps: int = 500_000
     """Environment steps to train for, over all workers (the paper's T_max)."""
@@ -95,27 +96,14 @@ class A3CConfig(RunConfig):
     """Actor-learner processes; 0 = one per CPU core."""
     t_max: int = 5
     """Steps per rollout (fewer where an episode ends first)."""
-    gamma: float = 0.99
-    gae_lambda: float = 1.0
-    """1: the paper's n-step returns; below 1, GAE(lambda)."""
-    learning_rate: float = 7e-4
-    anneal_lr: bool = False
-    """Decay the step size linearly to 0 over ``total_steps`` (the paper's schedule): before
-    each update a worker sets ``lr (1 - T / T_max)`` from the shared step counter ``T``."""
     optimizer: str = "rmsprop"
     """``rmsprop`` (shared statistics, the paper's) or ``adam`` (shared moments)."""
     rmsprop_alpha: float = 0.99
     rmsprop_eps: float = 1e-5
     ent_coef: float = 0.01
     """c_H, the weight of the entropy bonus (the paper's beta = 0.01)."""
-    vf_coef: float = 0.5
     max_grad_norm: float = 40.0
     """Clip each worker's gradient norm to this (0 = no clipping)."""
-    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
-    value_hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
-    activation: str = "tanh"
-    shared_trunk: bool = False
-    init_log_std: float = 0.0
     backend: str = "processes"
     """``processes`` (forked workers on this machine, Hogwild) or ``ray`` (Ray actors with a
     parameter server, on a local Ray instance or the cluster at ``address``)."""
@@ -124,20 +112,14 @@ class A3CConfig(RunConfig):
     local Ray instance with one CPU per worker."""
 
     def checks(self) -> list[tuple[bool, str]]:
-        """A3C's own settings' ranges (``RunConfig.validate`` runs them)."""
+        """A3C's own settings' ranges, after the shared ones. With ``anneal_lr`` a worker sets
+        ``lr (1 - T / T_max)`` from the shared step counter ``T`` before each update (the
+        paper's schedule)."""
         return [
+            *super().checks(),
             (self.workers >= 0, "workers must be non-negative (0 = one per core)"),
             (self.t_max >= 1, "t_max must be at least 1"),
-            (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
-            (0.0 <= self.gae_lambda <= 1.0, "gae_lambda must lie in [0, 1]"),
-            (self.learning_rate > 0, "learning_rate must be positive"),
             (self.optimizer in ("rmsprop", "adam"), "optimizer must be 'rmsprop' or 'adam'"),
-            (self.ent_coef >= 0, "ent_coef must be non-negative"),
-            (self.vf_coef >= 0, "vf_coef must be non-negative"),
-            (self.max_grad_norm >= 0, "max_grad_norm must be non-negative"),
-            (self.activation in ("tanh", "relu"), "activation must be 'tanh' or 'relu'"),
-            (all(h > 0 for h in self.hidden_sizes + self.value_hidden_sizes),
-             "hidden sizes must be positive"),
             (self.backend in ("processes", "ray"), "backend must be 'processes' or 'ray'"),
             (not self.address or self.backend == "ray", "address needs backend='ray'"),
         ]

@@ -65,6 +65,7 @@ from rlcourse.training import (
     RunOutcome,
     TrainingSession,
     UpdateLog,
+    VectorStep,
     VectorStepper,
     linear_schedule,
     soft_update,
@@ -326,6 +327,16 @@ def deterministic_evaluation(actor: DeterministicActor, config: DDPGConfig) -> E
                     config.eval_seed)
 
 
+def remember_flat(step: VectorStep, replay: ReplayBuffer) -> None:
+    """Store a vector step's transitions with flat observations (the critic's input); the
+    vector env's reset-only rows are left out."""
+    if step.valid.any():
+        transitions = valid_transitions(step)
+        count = len(transitions)
+        replay.add(replace(transitions, obs=transitions.obs.reshape(count, -1),
+                           next_obs=transitions.next_obs.reshape(count, -1)))
+
+
 def exploratory_actions(learner: Learner, obs: np.ndarray, steps: int, config: DDPGConfig,
                         noise: ExplorationNoise, starting: np.ndarray,
                         rng: np.random.Generator) -> np.ndarray:
@@ -393,11 +404,7 @@ def train(config: DDPGConfig, progress: bool | None = None, callbacks: Callbacks
             actions = exploratory_actions(learner, obs, stepper.steps, config, noise, starting,
                                           rng)
             step = stepper.step(actions.astype(np.float32))
-            if step.valid.any():
-                transitions = valid_transitions(step)
-                count = len(transitions)  # the memory holds flat observations
-                replay.add(replace(transitions, obs=transitions.obs.reshape(count, -1),
-                                   next_obs=transitions.next_obs.reshape(count, -1)))
+            remember_flat(step, replay)
             starting = ~step.valid | step.ended  # an env that just reset starts anew
             steps_since_round += int(step.valid.sum())
 

@@ -73,6 +73,7 @@ from rlcourse.training import (
     RunOutcome,
     TrainingSession,
     UpdateLog,
+    VectorStep,
     VectorStepper,
     annealed,
     linear_schedule,
@@ -415,11 +416,6 @@ def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks 
         envs = session.closing(make_vector_env(config.env_id, config.num_envs))
         spec = q_network_spec_for(envs.single_observation_space, envs.single_action_space,
                                   config.hidden_sizes, config.dueling)
-        pixels = spec["kind"] == "conv"
-        if pixels and (config.num_envs != 1 or config.n_step != 1):
-            raise ValueError("pixel input uses the frame-stack replay memory, which takes one "
-                             f"environment and 1-step targets (got num_envs={config.num_envs}, "
-                             f"n_step={config.n_step})")
         q_net = QNetwork(spec)
         if config.init_from:
             q_net.load_state_dict(initial_weights(config.init_from, "dqn", "q", spec))
@@ -430,7 +426,8 @@ def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks 
         replay = _replay_memory(config, spec, seed=int(rng.integers(2**31)))
         n_step = (NStepAccumulator(config.n_step, config.gamma, config.num_envs)
                   if config.n_step > 1 else None)
-        stepper = VectorStepper(envs, config.seed, obs_dtype=None if pixels else np.float32)
+        stepper = VectorStepper(envs, config.seed,
+                                obs_dtype=None if spec["kind"] == "conv" else np.float32)
         session.keep_best(evaluate=lambda: greedy_evaluation(q_net, config),
                           state=q_net.state_dict,
                           checkpoint=lambda steps, state: dqn_checkpoint(spec, state, config,
@@ -445,12 +442,7 @@ def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks 
                                       config.exploration_final_eps, config.exploration_fraction)
             actions = epsilon_greedy(q_net, stepper.obs, epsilon, spec["num_actions"], rng)
             step = stepper.step(actions)
-            if n_step is not None:
-                step_transitions = n_step.add(step)
-                if step_transitions is not None:
-                    replay.add(step_transitions)
-            elif step.valid.any():
-                replay.add(valid_transitions(step))
+            remember(step, replay, n_step)
             new_steps = int(step.valid.sum())
             steps_since_round += new_steps
             steps_since_sync += new_steps
@@ -480,9 +472,25 @@ def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks 
                        updates=updates, **session.outcome())
 
 
+def remember(step: VectorStep, replay: ReplayMemory, n_step: NStepAccumulator | None) -> None:
+    """Store a vector step's transitions (their n-step sums, with ``n_step``); the vector env's
+    reset-only rows are not transitions and are left out."""
+    if n_step is not None:
+        transitions = n_step.add(step)
+        if transitions is not None:
+            replay.add(transitions)
+    elif step.valid.any():
+        replay.add(valid_transitions(step))
+
+
 def _replay_memory(config: DQNConfig, spec: dict[str, Any], seed: int) -> ReplayMemory:
-    """Frames stored once for pixels, whole observations otherwise."""
+    """Frames stored once for pixels (one environment, 1-step targets), whole observations
+    otherwise."""
     if spec["kind"] == "conv":
+        if config.num_envs != 1 or config.n_step != 1:
+            raise ValueError("pixel input uses the frame-stack replay memory, which takes one "
+                             f"environment and 1-step targets (got num_envs={config.num_envs}, "
+                             f"n_step={config.n_step})")
         return FrameStackReplay(config.buffer_size, tuple(spec["obs_shape"][1:]),
                                 spec["obs_shape"][0], seed)
     return ReplayBuffer(config.buffer_size, tuple(spec["obs_shape"]), np.float32, seed)

@@ -1,16 +1,17 @@
-"""The on-policy actor-critic core that A2C, PPO and A3C share: the rollout of ``n_steps`` steps
-of a vector env, the actor-critic their configs describe, keep-best evaluation of its greedy
-policy (with the observation statistics the kept network was used with), its checkpoint and
-how a trained one is rebuilt.
+"""The on-policy actor-critic core that A2C, PPO and A3C share: their common settings
+(``OnPolicyConfig``), the rollout of ``n_steps`` steps of a vector env, the synchronous loop of
+rollouts and updates (``train_on_rollouts``, A2C's and PPO's), the actor-critic their configs
+describe, keep-best evaluation of its greedy policy (with the observation statistics the kept
+network was used with), its checkpoint and how a trained one is rebuilt.
 
-Each of ``a2c.py``, ``ppo.py`` and ``a3c.py`` imports these and adds only its own update and
-its own loop; the GAE(lambda) the updates compute is ``rlcourse.advantages``.
+Each of ``a2c.py``, ``ppo.py`` and ``a3c.py`` imports these and adds its own update (and A3C
+its asynchronous workers); the GAE(lambda) the updates compute is ``rlcourse.advantages``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -18,17 +19,68 @@ import numpy as np
 import torch
 
 from rlcourse.algos.base import initial_weights, make_checkpoint, network_entry
+from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate, policy_act_fn
 from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
 from rlcourse.runs import EpisodeLog
 from rlcourse.training import (
+    Callbacks,
     KeepBest,
+    RunConfig,
     RunningMeanStd,
     RunOutcome,
     TrainingSession,
     UpdateLog,
     VectorStepper,
+    annealed,
+    set_learning_rate,
 )
+
+# --- the settings every actor-critic has ---------------------------------------------------------
+
+
+@dataclass
+class OnPolicyConfig(RunConfig):
+    """The settings A2C, PPO and A3C share: the loss's weights, the step size, the return's
+    discount and GAE's lambda, and the actor-critic network; each algorithm's config derives
+    from it and sets its own defaults."""
+
+    gamma: float = 0.99
+    gae_lambda: float = 1.0
+    """1: n-step returns; below 1, GAE(lambda)."""
+    learning_rate: float = 7e-4
+    anneal_lr: bool = False
+    """Decay the learning rate linearly to 0 over ``total_steps``."""
+    ent_coef: float = 0.0
+    """c_H, the weight of the entropy bonus."""
+    vf_coef: float = 0.5
+    """c_v, the weight of the value loss."""
+    max_grad_norm: float = 0.5
+    """Clip the gradient's norm to this value (0 = no clipping)."""
+    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    """The policy's MLP (and the shared trunk, with ``shared_trunk``)."""
+    value_hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    """The critic's MLP when the trunks are separate."""
+    activation: str = "tanh"
+    shared_trunk: bool = False
+    init_log_std: float = 0.0
+    """Initial log standard deviation of a Gaussian policy (continuous actions)."""
+
+    def checks(self) -> list[tuple[bool, str]]:
+        """The shared settings' ranges (an algorithm adds its own to these)."""
+        return [
+            (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
+            (0.0 <= self.gae_lambda <= 1.0, "gae_lambda must lie in [0, 1]"),
+            (self.learning_rate > 0, "learning_rate must be positive"),
+            (self.ent_coef >= 0, "ent_coef must be non-negative"),
+            (self.vf_coef >= 0, "vf_coef must be non-negative"),
+            (self.max_grad_norm >= 0, "max_grad_norm must be non-negative"),
+            (self.activation in ("tanh", "relu"), "activation must be 'tanh' or 'relu'"),
+            (all(h > 0 for h in self.hidden_sizes + self.value_hidden_sizes),
+             "hidden_sizes must be positive"),
+            (not self.shared_trunk or len(self.hidden_sizes) >= 1,
+             "shared_trunk needs at least one hidden layer"),
+        ]
 
 # --- one rollout ---------------------------------------------------------------------------------
 
@@ -193,6 +245,54 @@ def keep_best_actor_critic(session: TrainingSession, model: ActorCritic, spec: A
         checkpoint=lambda steps, best: actor_critic_checkpoint(spec, best, config, steps,
                                                                kept.kept, algo))
     return keep_best, kept
+
+
+# --- the synchronous loop ----------------------------------------------------------------------
+
+RolloutUpdate = Callable[[ActorCritic, torch.optim.Optimizer, Rollout, Any], dict[str, float]]
+"""``metrics = update(model, optimizer, rollout, config)``: one learning step on a rollout."""
+
+
+def train_on_rollouts(algo: str, config: Any, progress: bool | None,
+                      callbacks: Callbacks | None, update: RolloutUpdate,
+                      make_optimizer: Callable[[ActorCritic], torch.optim.Optimizer],
+                      initialise: Callable[[ActorCritic], None] | None = None) -> TrainResult:
+    """The loop A2C and PPO share (``config`` has ``num_envs``, ``n_steps`` and
+    ``normalize_observations``):
+
+      1. roll out ``n_steps`` steps of every one of ``num_envs`` environments;
+      2. set the step size (annealed with ``anneal_lr``) and ``update`` on the rollout;
+      3. report, and now and then evaluate the greedy policy and keep the best network.
+    """
+    with TrainingSession(f"{algo} {config.env_id}", config, progress, callbacks) as session:
+        envs = session.closing(make_vector_env(config.env_id, config.num_envs))
+        observation_space, action_space = envs.single_observation_space, envs.single_action_space
+        spec = actor_critic_spec(observation_space, action_space, config)
+        model = build_actor_critic(spec, config, algo, initialise)
+        optimizer = make_optimizer(model)
+        stepper = VectorStepper(envs, config.seed, obs_dtype=np.float32)
+        normalizer = (RunningMeanStd((spec.policy.obs_dim,))
+                      if config.normalize_observations else None)
+        _, kept = keep_best_actor_critic(session, model, spec, observation_space, action_space,
+                                         normalizer, algo)
+        updates = UpdateLog()
+
+        while stepper.steps < config.total_steps:
+            # 1. Roll out n_steps steps of every environment with the current policy.
+            before = stepper.steps
+            rollout = collect_rollout(stepper, model, config.n_steps, action_space, normalizer)
+            # 2. Learn from it.
+            if config.anneal_lr:
+                set_learning_rate(optimizer, annealed(config.learning_rate, before,
+                                                      config.total_steps))
+            updates.add(stepper.steps, update(model, optimizer, rollout, config))
+            # 3. Report, and now and then evaluate the greedy policy.
+            if session.report(stepper.steps, stepper.log):
+                break
+        if session.finish(stepper.steps, restore=model.load_state_dict) is not None:
+            normalizer = kept.kept
+    return TrainResult(model=model, log=stepper.log, config=config, spec=spec, updates=updates,
+                       normalizer=normalizer, algo=algo, **session.outcome())
 
 
 # --- rebuilding a trained agent ------------------------------------------------------------------

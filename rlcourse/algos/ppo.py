@@ -31,40 +31,25 @@ One iteration, top to bottom:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
 from rlcourse.advantages import generalized_advantages
 from rlcourse.algos.on_policy import (
+    OnPolicyConfig,
     Rollout,
     TrainResult,
     actor_critic_act_fn_from_checkpoint,
     actor_critic_from_checkpoint,
-    actor_critic_spec,
-    build_actor_critic,
-    collect_rollout,
-    keep_best_actor_critic,
+    train_on_rollouts,
 )
-from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn
 from rlcourse.hyperparameters import defaults
 from rlcourse.networks import ActorCritic
-from rlcourse.training import (
-    Callbacks,
-    RewardScaler,
-    RunConfig,
-    RunningMeanStd,
-    TrainingSession,
-    UpdateLog,
-    VectorStepper,
-    annealed,
-    explained_variance,
-    set_learning_rate,
-)
+from rlcourse.training import Callbacks, RewardScaler, explained_variance
 
 __all__ = ["PPOConfig", "DEFAULTS", "ACTION_SPACES", "clipped_surrogate_loss",
            "clipped_value_loss", "ppo_update", "train", "act_fn_from_checkpoint",
@@ -72,16 +57,16 @@ __all__ = ["PPOConfig", "DEFAULTS", "ACTION_SPACES", "clipped_surrogate_loss",
 
 
 @dataclass
-class PPOConfig(RunConfig):
-    """Hyperparameters of PPO. Names follow Stable-Baselines3 (the paper's in the notes)."""
+class PPOConfig(OnPolicyConfig):
+    """Hyperparameters of PPO. Names follow Stable-Baselines3 (the paper's in the notes); the
+    settings every actor-critic has are ``OnPolicyConfig``'s, those of every run
+    ``RunConfig``'s."""
 
     total_steps: int = 1_000_000
-    """Environment steps to train for, over all copies."""
     num_envs: int = 8
     """N, environments stepped in lockstep (the paper's parallel actors)."""
     n_steps: int = 128
     """T, steps of each environment per rollout (the paper's horizon)."""
-    gamma: float = 0.99
     gae_lambda: float = 0.95
     learning_rate: float = 3e-4
     """Adam's step size (the paper's 3e-4 for MuJoCo)."""
@@ -93,55 +78,29 @@ class PPOConfig(RunConfig):
     """epsilon of the clipped surrogate."""
     clip_range_vf: float = 0.0
     """Clip the value's change from its old estimate to this (0 = no value clipping)."""
-    ent_coef: float = 0.0
-    """c_H, the weight of the entropy bonus."""
-    vf_coef: float = 0.5
-    """c_v, the weight of the value loss."""
-    max_grad_norm: float = 0.5
-    """Clip the gradient's norm to this value (0 = no clipping)."""
     target_kl: float = 0.0
     """Stop a rollout's epochs once the approximate KL exceeds 1.5 x this (0 = never)."""
     normalize_advantage: bool = True
     """Standardise the advantages of each minibatch."""
-    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
-    """The policy's MLP (and the shared trunk, with ``shared_trunk``)."""
-    value_hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
-    """The critic's MLP when the trunks are separate."""
-    activation: str = "tanh"
-    shared_trunk: bool = False
     orthogonal_init: bool = True
     """Orthogonal weights (gain sqrt 2, 0.01 for the policy's output, 1 for the value's);
     False: PyTorch's default initialisation (for the lesson's ablation)."""
-    init_log_std: float = 0.0
-    """Initial log standard deviation of a Gaussian policy (continuous actions)."""
     normalize_observations: bool = False
     """Standardise observations with running statistics (saved with the agent)."""
     normalize_rewards: bool = False
     """Scale rewards by a running standard deviation of the discounted return."""
-    anneal_lr: bool = False
-    """Decay the learning rate linearly to 0 over ``total_steps``."""
 
     def checks(self) -> list[tuple[bool, str]]:
-        """PPO's own settings' ranges (``RunConfig.validate`` runs them)."""
+        """PPO's own settings' ranges, after the shared ones."""
         return [
+            *super().checks(),
             (self.num_envs >= 1, "num_envs must be at least 1"),
             (self.n_steps >= 1, "n_steps must be at least 1"),
-            (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
-            (0.0 <= self.gae_lambda <= 1.0, "gae_lambda must lie in [0, 1]"),
-            (self.learning_rate > 0, "learning_rate must be positive"),
             (self.n_epochs >= 1, "n_epochs must be at least 1"),
             (self.batch_size >= 2, "batch_size must be at least 2"),
             (self.clip_range > 0, "clip_range must be positive"),
             (self.clip_range_vf >= 0, "clip_range_vf must be non-negative (0 = no clipping)"),
-            (self.ent_coef >= 0, "ent_coef must be non-negative"),
-            (self.vf_coef >= 0, "vf_coef must be non-negative"),
-            (self.max_grad_norm >= 0, "max_grad_norm must be non-negative"),
             (self.target_kl >= 0, "target_kl must be non-negative (0 = no early stop)"),
-            (self.activation in ("tanh", "relu"), "activation must be 'tanh' or 'relu'"),
-            (all(h > 0 for h in self.hidden_sizes + self.value_hidden_sizes),
-             "hidden sizes must be positive"),
-            (not self.shared_trunk or len(self.hidden_sizes) >= 1,
-             "a shared trunk needs at least one hidden layer"),
         ]
 
 
@@ -296,7 +255,10 @@ def default_initialisation(model: nn.Module) -> None:
 
 def train(config: PPOConfig, progress: bool | None = None, callbacks: Callbacks | None = None,
           update_fn: UpdateFn | None = None) -> TrainResult:
-    """Train an actor-critic with PPO.
+    """Train an actor-critic with PPO: roll out ``n_steps`` steps of ``num_envs``
+    environments with pi_old, then ``n_epochs`` epochs of minibatches on the rollout
+    (``ppo_update``), repeat (``on_policy.train_on_rollouts``). With ``normalize_rewards`` the
+    learner sees rewards scaled by a running standard deviation of the return.
 
     Args:
         config: hyperparameters (validated first).
@@ -305,44 +267,21 @@ def train(config: PPOConfig, progress: bool | None = None, callbacks: Callbacks 
         update_fn: replaces ``ppo_update`` (a student's update step); see ``UpdateFn``.
     """
     update = update_fn or ppo_update
-    with TrainingSession(f"ppo {config.env_id}", config, progress, callbacks) as session:
-        envs = session.closing(make_vector_env(config.env_id, config.num_envs))
-        observation_space, action_space = envs.single_observation_space, envs.single_action_space
-        spec = actor_critic_spec(observation_space, action_space, config)
-        model = build_actor_critic(spec, config, "ppo",
-                                   None if config.orthogonal_init else default_initialisation)
-        optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, eps=1e-5)
-        stepper = VectorStepper(envs, config.seed, obs_dtype=np.float32)
-        normalizer = (RunningMeanStd((spec.policy.obs_dim,))
-                      if config.normalize_observations else None)
-        reward_scaler = (RewardScaler(config.num_envs, config.gamma)
-                         if config.normalize_rewards else None)
-        _, kept = keep_best_actor_critic(session, model, spec, observation_space, action_space,
-                                         normalizer, "ppo")
-        updates = UpdateLog()
+    reward_scaler = (RewardScaler(config.num_envs, config.gamma)
+                     if config.normalize_rewards else None)
 
-        while stepper.steps < config.total_steps:
-            # 1. Roll out n_steps steps of every environment with pi_old.
-            before = stepper.steps
-            rollout = collect_rollout(stepper, model, config.n_steps, action_space, normalizer)
-            # 2. The learner may see scaled rewards.
-            if reward_scaler is not None:
-                rollout = Rollout(rollout.obs, rollout.actions,
-                                  reward_scaler.scale(rollout.rewards, rollout.terminated,
-                                                      rollout.truncated, rollout.valid),
-                                  rollout.terminated, rollout.truncated, rollout.valid)
-            # 3. Epochs of minibatches on it.
-            if config.anneal_lr:
-                set_learning_rate(optimizer, annealed(config.learning_rate, before,
-                                                      config.total_steps))
-            updates.add(stepper.steps, update(model, optimizer, rollout, config))
-            # 4. Report, and now and then evaluate the greedy policy.
-            if session.report(stepper.steps, stepper.log):
-                break
-        if session.finish(stepper.steps, restore=model.load_state_dict) is not None:
-            normalizer = kept.kept
-    return TrainResult(model=model, log=stepper.log, config=config, spec=spec, updates=updates,
-                       normalizer=normalizer, algo="ppo", **session.outcome())
+    def learn(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout,
+              config: PPOConfig) -> dict[str, float]:
+        if reward_scaler is not None:  # only the learner sees scaled rewards
+            rollout = replace(rollout, rewards=reward_scaler.scale(
+                rollout.rewards, rollout.terminated, rollout.truncated, rollout.valid))
+        return update(model, optimizer, rollout, config)
+
+    return train_on_rollouts(
+        "ppo", config, progress, callbacks, learn,
+        make_optimizer=lambda model: torch.optim.Adam(model.parameters(),
+                                                      lr=config.learning_rate, eps=1e-5),
+        initialise=None if config.orthogonal_init else default_initialisation)
 
 
 # --- rebuilding a trained agent --------------------------------------------------------------
