@@ -35,7 +35,7 @@ def test_the_parameter_server_anneals_its_step_size_along_the_pushed_steps():
     import gymnasium as gym
     import numpy as np
 
-    from rlcourse.algos.a2c import actor_critic_spec
+    from rlcourse.algos.on_policy import actor_critic_spec
     from rlcourse.algos.a3c_ray import ParameterServer
 
     config = A3CConfig(total_steps=100, learning_rate=1e-3, anneal_lr=True,
@@ -57,7 +57,7 @@ def test_the_parameter_server_starts_from_init_froms_weights():
     import numpy as np
     import torch
 
-    from rlcourse.algos.a2c import actor_critic_spec
+    from rlcourse.algos.on_policy import actor_critic_spec
     from rlcourse.algos.a3c_ray import ParameterServer
     from rlcourse.networks import ActorCritic
 
