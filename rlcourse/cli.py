@@ -107,7 +107,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     act_fn, env_id = _load_agent(args.dir, deterministic=not args.stochastic, env_id=args.env)
     result = evaluate(act_fn, env_id, episodes=args.episodes, seed=args.seed,
                       info_key=args.info)
-    summary = result.summary()
+    summary: dict[str, Any] = result.summary()
     if args.info is not None:
         values = np.array(result.info)
         if np.isnan(values).any():

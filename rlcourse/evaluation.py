@@ -4,15 +4,22 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import Protocol
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from rlcourse.networks import Policy, observation_to_tensor
+from rlcourse.networks import observation_to_tensor
 from rlcourse.threads import torch_threads
 
 ActFn = Callable[[np.ndarray], np.ndarray]
+
+
+class ActingPolicy(Protocol):
+    """What ``policy_act_fn`` needs: a ``Policy`` (networks.py) or an ``ActorCritic``."""
+
+    def act(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor: ...
 
 
 @dataclass(frozen=True)
@@ -39,7 +46,7 @@ class EvaluationResult:
                 f" over {self.episodes} episodes")
 
 
-def policy_act_fn(policy: Policy, observation_space: gym.Space, action_space: gym.Space,
+def policy_act_fn(policy: ActingPolicy, observation_space: gym.Space, action_space: gym.Space,
                   deterministic: bool = True) -> ActFn:
     """Wrap a policy network as ``actions = act_fn(observations)`` on NumPy batches.
 
@@ -48,8 +55,8 @@ def policy_act_fn(policy: Policy, observation_space: gym.Space, action_space: gy
 
     def act(obs: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            actions = policy.act(observation_to_tensor(obs, observation_space), deterministic)
-        actions = actions.numpy()
+            chosen = policy.act(observation_to_tensor(obs, observation_space), deterministic)
+        actions = chosen.numpy()
         if isinstance(action_space, gym.spaces.Box):
             actions = np.clip(actions, action_space.low, action_space.high)
         return actions

@@ -255,7 +255,7 @@ class QNetwork(nn.Module):
         self.spec = dict(spec)
         num_actions = spec["num_actions"]
         if spec["kind"] == "conv":
-            self.torso = nature_cnn(spec["obs_shape"][0])
+            self.torso: nn.Module = nature_cnn(spec["obs_shape"][0])
             features = 512
         elif spec["kind"] == "mlp":
             sizes = [int(np.prod(spec["obs_shape"])), *spec["hidden_sizes"]]
@@ -303,6 +303,9 @@ class DeterministicActor(nn.Module):
     The tanh keeps every action inside ``[low, high]`` without clipping, so the gradient
     ``grad_a Q(s, a)`` always reaches the actor's weights.
     """
+
+    low: torch.Tensor  # buffers (register_buffer), declared for the type checker
+    high: torch.Tensor
 
     def __init__(self, obs_dim: int, action_low: list[float], action_high: list[float],
                  hidden_sizes: list[int], activation: str = "relu") -> None:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import os
 from collections import deque
-from typing import Any
+from typing import Any, SupportsFloat, cast
 
 import cv2
 import gymnasium as gym
@@ -88,7 +88,8 @@ class PixelObservation(gym.ObservationWrapper):
 
     def observation(self, observation: Any) -> np.ndarray:
         """The current frame through steps 1-4 (the wrapped observation is ignored)."""
-        grey = preprocess_frame(self.env.render(), self.crop_bottom, self.size)
+        # render_mode="rgb_array" (checked in __init__): render() returns one RGB frame.
+        grey = preprocess_frame(cast(np.ndarray, self.env.render()), self.crop_bottom, self.size)
         if self.background is not None:
             grey = subtract_background(grey, self.background)
         return grey
@@ -115,7 +116,7 @@ class FrameStack(gym.Wrapper):
             self.frames.append(frame)
         return np.stack(self.frames), info
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+    def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict]:
         frame, reward, terminated, truncated, info = self.env.step(action)
         self.frames.append(frame)
         return np.stack(self.frames), reward, terminated, truncated, info

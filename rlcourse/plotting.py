@@ -9,7 +9,7 @@ import matplotlib.pyplot as plt  # matplotlib itself falls back to Agg on a head
 import numpy as np
 
 
-def rolling_mean(values: Sequence[float], window: int) -> np.ndarray:
+def rolling_mean(values: Sequence[float] | np.ndarray, window: int) -> np.ndarray:
     """Mean of the last ``window`` values at each index (fewer at the start), shape ``(len,)``."""
     if window < 1:
         raise ValueError(f"window must be at least 1, got {window}")
@@ -22,7 +22,8 @@ def rolling_mean(values: Sequence[float], window: int) -> np.ndarray:
     return (cumsum[index] - cumsum[start]) / (index - start)
 
 
-def mean_and_std_on_grid(curves: Sequence[tuple[Sequence[float], Sequence[float]]],
+def mean_and_std_on_grid(curves: Sequence[tuple[Sequence[float] | np.ndarray,
+                                                Sequence[float] | np.ndarray]],
                          grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Interpolate several ``(x, y)`` curves (one per seed) onto ``grid``; mean and std there."""
     if not curves:

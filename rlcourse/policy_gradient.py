@@ -29,6 +29,7 @@ actor-critic table:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 import torch
@@ -76,6 +77,14 @@ def small_mdp(num_states: int = 3, num_actions: int = 2, gamma: float = 0.9,
     P = rng.dirichlet(np.ones(num_states), size=(num_states, num_actions)) * (1 - terminate)
     R = np.round(rng.normal(size=(num_states, num_actions)), 1)
     return FiniteMDP(P, R, np.full(num_states, 1.0 / num_states), gamma)
+
+
+@overload
+def softmax_policy(theta: torch.Tensor) -> torch.Tensor: ...
+
+
+@overload
+def softmax_policy(theta: np.ndarray) -> np.ndarray: ...
 
 
 def softmax_policy(theta: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:

@@ -361,7 +361,8 @@ def soft_update(target_net: nn.Module, online_net: nn.Module, tau: float) -> Non
     """
     if not 0.0 < tau <= 1.0:
         raise ValueError(f"tau must lie in (0, 1], got {tau}")
-    targets, online = list(target_net.parameters()), list(online_net.parameters())
+    targets: list[torch.Tensor] = list(target_net.parameters())
+    online: list[torch.Tensor] = list(online_net.parameters())
     if len(targets) != len(online):
         raise ValueError(f"the networks differ: {len(targets)} and {len(online)} parameters")
     with torch.no_grad():

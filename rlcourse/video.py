@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import os
 from pathlib import Path
+from typing import cast
 
 import cv2
 import gymnasium as gym
@@ -22,13 +23,13 @@ def record_frames(act_fn: ActFn, env_id: str, seed: int = 0, max_steps: int = 50
         obs, _ = env.reset(seed=seed)
         frames, total = [], 0.0
         for _ in range(max_steps):
-            frames.append(_resize(env.render(), width))
+            frames.append(_resize(cast(np.ndarray, env.render()), width))
             action = act_fn(np.asarray(obs)[None])[0]
             obs, reward, terminated, truncated, _ = env.step(action)
             total += float(reward)
             if terminated or truncated:
                 break
-        frames.append(_resize(env.render(), width))
+        frames.append(_resize(cast(np.ndarray, env.render()), width))
     finally:
         env.close()
     return frames, total

@@ -43,7 +43,7 @@ import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Final, cast
 
 import gymnasium as gym
 import numpy as np
@@ -80,7 +80,7 @@ from rlcourse.training import (
     set_learning_rate,
 )
 
-START_METHOD = "fork"
+START_METHOD: Final = "fork"
 """Workers are forked: they inherit the shared tensors and every function of the main process
 (also one defined in a notebook). Available on Linux and macOS."""
 
@@ -183,6 +183,7 @@ def make_shared_optimizer(model: nn.Module, config: A3CConfig,
     ``share_optimizer_state``; lesson 06's exercise passes the student's own).
     """
     share = share or share_optimizer_state
+    optimizer: torch.optim.Optimizer
     if config.optimizer == "rmsprop":
         optimizer = torch.optim.RMSprop(model.parameters(), lr=config.learning_rate,
                                         alpha=config.rmsprop_alpha, eps=config.rmsprop_eps,
@@ -212,7 +213,8 @@ def collect_worker_rollout(stepper: VectorStepper, model: ActorCritic, t_max: in
             actions = model.act(obs)
         env_actions = actions.numpy()
         if box:
-            env_actions = np.clip(env_actions, action_space.low, action_space.high)
+            bounds = cast(gym.spaces.Box, action_space)
+            env_actions = np.clip(env_actions, bounds.low, bounds.high)
         step = stepper.step(env_actions)
         obs_rows.append(obs)
         action_rows.append(actions)
@@ -393,7 +395,7 @@ def run_worker_processes(session: TrainingSession, global_model: ActorCritic,
     Raises:
         WorkerError: a worker raised or died; every worker is stopped first.
     """
-    config = session.config
+    config = cast(A3CConfig, session.config)  # the session run_a3c opened
     context = mp.get_context(START_METHOD)
     global_model.share_memory()
     optimizer = (optimizer_fn or make_shared_optimizer)(global_model, config)

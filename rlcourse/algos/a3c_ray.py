@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -162,9 +162,9 @@ class RayWorker:
             rollout = collect_worker_rollout(self.stepper, self.local_model, self.config.t_max,
                                              self.envs.single_action_space)
             pushed.clear()
-            metrics = self.update(self.local_model, self.mirror,
-                                  _GradientPush(self.mirror, pushed.append), rollout,
-                                  self.config)
+            # Duck-typed: an update_fn calls only the optimiser's zero_grad and step.
+            push = cast(torch.optim.Optimizer, _GradientPush(self.mirror, pushed.append))
+            metrics = self.update(self.local_model, self.mirror, push, rollout, self.config)
             log = self.stepper.log
             episodes = list(zip(log.returns[reported:], log.lengths[reported:], strict=True))
             reported = len(log)
@@ -189,7 +189,7 @@ def run_on_ray(session: TrainingSession, global_model: ActorCritic, spec: ActorC
     named them, and ``global_model`` follows the server's parameters; returns the steps
     taken."""
     ray = _require_ray()
-    config = session.config
+    config = cast(A3CConfig, session.config)  # the session run_a3c opened
     started_here = not ray.is_initialized()
     if started_here:
         init_ray(config.address, config.worker_count)

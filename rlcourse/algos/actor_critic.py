@@ -42,12 +42,13 @@ measures the bias this adds on a small MDP.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
+from torch.distributions import Categorical
 
 from rlcourse.advantages import td_errors
 from rlcourse.algos.base import initial_weights, make_checkpoint, policy_act_fn_from_checkpoint
@@ -211,9 +212,14 @@ def scores(batch: Batch, psi: str, gamma: float, value: ValueNetwork | None,
         if psi == "return":
             return batch.returns.clone()
         if psi in ("q", "advantage"):
+            assert q is not None  # the config builds the critics that psi reads
             q_taken = q(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
-            return q_taken if psi == "q" else q_taken - value(batch.obs)
+            if psi == "q":
+                return q_taken
+            assert value is not None
+            return q_taken - value(batch.obs)
         if psi == "td":
+            assert value is not None
             values = torch.stack([value(batch.obs), value(batch.next_obs)])  # (2, M)
             # td_errors takes (T, N): here each transition is a column of length T = 1.
             return td_errors(batch.rewards[None], values, batch.terminated[None], gamma)[0]
@@ -229,7 +235,8 @@ def critic_targets(batch: Batch, gamma: float, policy: Policy, value: ValueNetwo
         if value is not None:
             targets["value"] = batch.rewards + gamma * not_terminal * value(batch.next_obs)
         if q is not None:
-            probs = policy.distribution(batch.next_obs).probs
+            # A Q critic exists only for discrete actions: the policy is categorical.
+            probs = cast(Categorical, policy.distribution(batch.next_obs)).probs
             targets["q"] = batch.rewards + gamma * not_terminal * expected_q(
                 q(batch.next_obs), probs)
     return targets
@@ -331,7 +338,9 @@ def train(config: ActorCriticConfig, progress: bool | None = None,
                        "entropy": distribution.entropy().mean().item(),
                        "grad_norm": grad_norm, "batch_size": float(len(psi))}
             for name, optimizer in critic_optimizers.items():
-                metrics[f"{name}_loss"] = _fit_critic(batch, name, critics[name], optimizer,
+                critic = critics[name]
+                assert critic is not None  # critic_optimizers has the critics that exist
+                metrics[f"{name}_loss"] = _fit_critic(batch, name, critic, optimizer,
                                                       policy, config)
             updates.add(stepper.steps, metrics)
             if session.report(stepper.steps, stepper.log):
@@ -355,8 +364,8 @@ def _fit_critic(batch: Batch, name: str, critic: nn.Module, optimizer: torch.opt
     for _ in range(config.critic_updates):
         # Targets are recomputed each step (semi-gradient TD: they never carry a gradient).
         target = critic_targets(batch, config.gamma, policy,
-                                critic if name == "value" else None,
-                                critic if name == "q" else None)[name]
+                                cast(ValueNetwork, critic) if name == "value" else None,
+                                cast(QNetwork, critic) if name == "q" else None)[name]
         if name == "value":
             prediction = critic(batch.obs)
         else:

@@ -45,7 +45,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -227,7 +227,8 @@ def ddpg_update(sample: ReplaySample, learner: Learner, actor_optimizer: torch.o
     with torch.no_grad():
         targets = critic_target(sample, learner, config)
     q_values = [critic(sample.obs, sample.actions) for critic in learner.critics]
-    critic_loss = sum(nn.functional.mse_loss(q, targets) for q in q_values)
+    # One or two critics, so the sum is a tensor (never sum's start value 0).
+    critic_loss = cast(torch.Tensor, sum(nn.functional.mse_loss(q, targets) for q in q_values))
     critic_optimizer.zero_grad(set_to_none=True)
     critic_loss.backward()
     critic_optimizer.step()

@@ -46,6 +46,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from typing import Any
 
 import gymnasium as gym
@@ -409,7 +410,7 @@ def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks 
     if update_fn is not None and target_fn is not None:
         raise ValueError("pass update_fn or target_fn, not both: update_fn computes its own "
                          "targets")
-    update = update_fn or (lambda *args: dqn_update(*args, target_fn=target_fn))
+    update: UpdateFn = update_fn or partial(dqn_update, target_fn=target_fn)
     with TrainingSession(f"dqn {config.env_id}", config, progress, callbacks) as session:
         rng = np.random.default_rng(config.seed)
         envs = session.closing(make_vector_env(config.env_id, config.num_envs))

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -76,7 +76,8 @@ def collect_rollout(stepper: VectorStepper, model: ActorCritic, n_steps: int,
             actions = model.act(obs)
         env_actions = actions.numpy()
         if box:  # the Gaussian samples outside the bounds; the env gets them clipped
-            env_actions = np.clip(env_actions, action_space.low, action_space.high)
+            bounds = cast(gym.spaces.Box, action_space)
+            env_actions = np.clip(env_actions, bounds.low, bounds.high)
         step = stepper.step(env_actions)
         obs_rows.append(obs)
         action_rows.append(actions)
@@ -162,7 +163,8 @@ class KeptNormalizer:
     taken at each evaluation's state; None without normalisation)."""
 
     def __init__(self, normalizer: RunningMeanStd | None) -> None:
-        self.live, self.kept = normalizer, None
+        self.live = normalizer
+        self.kept: RunningMeanStd | None = None
 
     def snapshot(self) -> None:
         """Copy the live statistics (called where the network's state is taken)."""

@@ -10,7 +10,7 @@ import json
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 
@@ -104,7 +104,7 @@ def check_contract(module: Any, config_class: str) -> None:
 def _load_checked(module_name: str, config_class: str) -> AlgorithmModule:
     module = importlib.import_module(module_name)
     check_contract(module, config_class)
-    return module  # type: ignore[return-value]
+    return cast(AlgorithmModule, module)  # check_contract checked it
 
 
 ALGORITHMS: dict[str, Algorithm] = {

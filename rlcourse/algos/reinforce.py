@@ -233,6 +233,7 @@ def reinforce_iteration(envs: gym.vector.VectorEnv, policy: Policy,
     policy_optimizer.step()
 
     if value is not None:
+        assert value_optimizer is not None  # a baseline comes with its optimiser
         value_loss = ((value(batch.obs) - batch.returns) ** 2).mean()
         value_optimizer.zero_grad()
         value_loss.backward()

@@ -116,6 +116,8 @@ Where we differ from the paper's code and why
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from highway_env import utils
 from highway_env.envs.common.abstract import AbstractEnv
@@ -135,7 +137,7 @@ OTHER_VEHICLES_CHOICES = (0, 3, 8)
 
 _C, _S, _N = LineType.CONTINUOUS, LineType.STRIPED, LineType.NONE
 
-TRACK = (
+TRACK: tuple[tuple[str, str, list[tuple[Any, ...]]], ...] = (
     # (from, to, [lane 0, lane 1]); a straight lane is ("line", start, end, line types),
     # an arc is ("arc", centre, radius, start and end phase [deg], clockwise, line types).
     ("a", "b", [("line", (42, 0), (100, 0), (_C, _S)),

@@ -97,7 +97,8 @@ def sample_walks(walks: int, rng: np.random.Generator, start: int = START,
     if not LEFT_END < start < RIGHT_END:
         raise ValueError(f"start must be a non-terminal cell 1 .. {NUM_STATES}, got {start}")
     state = np.full(walks, start, dtype=np.int64)
-    states, rewards = [state], []
+    states = [state]
+    rewards: list[np.ndarray] = []
     lengths = np.zeros(walks, dtype=np.int64)
     alive = np.ones(walks, dtype=bool)
     while alive.any():

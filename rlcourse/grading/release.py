@@ -101,7 +101,9 @@ def _replace_solution_blocks(source: str, stub: tuple[str, ...]) -> tuple[str, b
             if inside:
                 raise ReleaseError(f"a second '{BEGIN}' before '{END}'")
             inside, replaced = True, True
-            indent = re.match(r"[ \t]*", line).group(0)
+            leading = re.match(r"[ \t]*", line)
+            assert leading is not None  # [ \t]* matches every line, if only with ""
+            indent = leading.group(0)
             out.extend(indent + stub_line for stub_line in stub)
         elif stripped == END:
             if not inside:

@@ -353,7 +353,8 @@ def _parse_line(line: bytes) -> Any:
 
 def _parse_results(lines: list[bytes], cases: dict[str, list[dict[str, Any]]]) -> _Parsed:
     """Parse the child's lines strictly: anything unexpected marks its exercise, or all."""
-    reports = {name: {"missing": False, "cases": {}, "malformed": None} for name in cases}
+    reports: dict[str, dict[str, Any]] = {
+        name: {"missing": False, "cases": {}, "malformed": None} for name in cases}
     malformed: str | None = None
     done = False
     if lines and lines[-1] == b"":
@@ -422,7 +423,7 @@ def _nproc_limit(limits: SandboxLimits, uid: int | None,
 def _nproc_counts_per_namespace() -> bool:
     """Since Linux 5.15 RLIMIT_NPROC counts a uid's processes per user namespace."""
     match = re.match(r"(\d+)\.(\d+)", os.uname().release)
-    return bool(match) and (int(match[1]), int(match[2])) >= (5, 15)
+    return match is not None and (int(match[1]), int(match[2])) >= (5, 15)
 
 
 def _safe_file_name(name: str) -> str:

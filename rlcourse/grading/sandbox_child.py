@@ -24,7 +24,7 @@ import json
 import os
 import signal
 import sys
-from typing import Any
+from typing import Any, cast
 
 from rlcourse.grading.sandbox_common import MAX_MESSAGE, enterable_by_others, parse_cell, prctl
 
@@ -154,7 +154,7 @@ def _line_sender(fd: int) -> Any:
 
 
 def _read_all(fd: int) -> bytes:
-    chunks = []
+    chunks: list[bytes] = []
     while True:
         chunk = os.read(fd, 1 << 16)
         if not chunk:
@@ -170,9 +170,12 @@ def _cells_to_run(notebook_path: str) -> list[str]:
     for cell in notebook.get("cells", []):
         if not isinstance(cell, dict) or cell.get("cell_type") != "code":
             continue
-        metadata = cell.get("metadata") if isinstance(cell.get("metadata"), dict) else {}
-        nbgrader = metadata.get("nbgrader") if isinstance(metadata.get("nbgrader"), dict) else {}
-        tags = metadata.get("tags") if isinstance(metadata.get("tags"), list) else []
+        metadata = (cast("dict[str, Any]", cell.get("metadata"))
+                    if isinstance(cell.get("metadata"), dict) else {})
+        nbgrader = (cast("dict[str, Any]", metadata.get("nbgrader"))
+                    if isinstance(metadata.get("nbgrader"), dict) else {})
+        tags = (cast("list[Any]", metadata.get("tags"))
+                if isinstance(metadata.get("tags"), list) else [])
         if nbgrader.get("grade") is True or "grading-skip" in tags:
             continue
         source = cell.get("source", "")

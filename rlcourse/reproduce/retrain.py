@@ -341,8 +341,9 @@ def _run_ray(jobs: list[Retrain], bar: Any,
             # (the caller installs each outcome before this generator resumes).
             for job in [j for j in waiting if needs.get(j.run_dir.resolve()) not in unfinished]:
                 waiting.remove(job)
-                reference = task.options(num_cpus=job.cpus).remote(list(job.argv or ()),
-                                                                    job.quick)
+                # Ray's overloads take train_in_temp_dir for one argument (quick has a default).
+                reference = task.options(num_cpus=job.cpus).remote(  # type: ignore[call-arg]
+                    list(job.argv or ()), job.quick)
                 pending[reference] = job
             finished, _ = ray.wait(list(pending), num_returns=1)
             for reference in finished:

@@ -361,7 +361,9 @@ def stored_table_section(root: Path, reproduction_id: str, heading: str,
     lines = [f"## {heading}", "", text.rstrip(), ""]
     if not path.is_file():
         return lines + ["Not stored yet.", ""]
-    return lines + [get_reproduction(reproduction_id).format(_json(path)).rstrip(), ""]
+    table = get_reproduction(reproduction_id).format(_json(path))
+    assert table is not None  # the reproductions that store a comparison table format it
+    return lines + [table.rstrip(), ""]
 
 
 def sweeps_section(root: Path) -> list[str]:
