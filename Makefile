@@ -1,6 +1,7 @@
 # The course's two entry points (see README.md):
 #   make course   set up .venv and open JupyterLab on notebooks/
-#   make test     set up .venv and run the whole test suite (quick mode, as CI does)
+#   make test     set up .venv, type-check rlcourse/ (mypy) and run the whole test suite
+#                 (quick mode, as CI does)
 
 PYTHON ?= python3
 VENV := .venv
@@ -38,6 +39,7 @@ course: setup
 # One pytest worker per core; --dist loadfile keeps each file on one worker, so that a
 # notebook's cells run in order in one kernel.
 test: setup
+	$(BIN)/python -m mypy
 	RLCOURSE_QUICK=1 MPLBACKEND=Agg $(BIN)/python -m pytest --nbval-lax -q --durations=25 \
 		-n auto --dist loadfile
 
@@ -64,6 +66,7 @@ benchmark: setup
 
 lint: setup
 	$(BIN)/ruff check rlcourse tests benchmarks notebooks solutions
+	$(BIN)/python -m mypy
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
