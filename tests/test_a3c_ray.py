@@ -35,8 +35,8 @@ def test_the_parameter_server_anneals_its_step_size_along_the_pushed_steps():
     import gymnasium as gym
     import numpy as np
 
-    from rlcourse.algos.on_policy import actor_critic_spec
     from rlcourse.algos.a3c_ray import ParameterServer
+    from rlcourse.algos.on_policy import actor_critic_spec
 
     config = A3CConfig(total_steps=100, learning_rate=1e-3, anneal_lr=True,
                        hidden_sizes=[4], value_hidden_sizes=[4])
@@ -57,8 +57,8 @@ def test_the_parameter_server_starts_from_init_froms_weights():
     import numpy as np
     import torch
 
-    from rlcourse.algos.on_policy import actor_critic_spec
     from rlcourse.algos.a3c_ray import ParameterServer
+    from rlcourse.algos.on_policy import actor_critic_spec
     from rlcourse.networks import ActorCritic
 
     config = A3CConfig(total_steps=100, hidden_sizes=[4], value_hidden_sizes=[4])
