@@ -24,6 +24,21 @@ import torch
 
 from rlcourse.algos.reinforce import ReinforceConfig, reinforce_iteration, reinforce_loss
 from rlcourse.envs.vector import make_vector_env
+from rlcourse.exercises.harness import (
+    StepRecorder,
+    case_builder,
+    close,
+    compare_updates,
+    diagnose_gradient,
+    diagnose_scalar,
+    diagnose_values,
+    final_parameters,
+    first_slip,
+    flat,
+    opposite_sign,
+    scale_of,
+    step_count,
+)
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
 from rlcourse.exercises.spec import (
     Case,
@@ -40,39 +55,6 @@ from rlcourse.threads import torch_threads
 
 LESSON = "02_reinforce"
 GAMMAS = [0.0, 0.5, 0.9, 0.99, 1.0]
-
-
-def _with_hint(message: str | None, hint: str) -> str | None:
-    """A value's diagnosis followed by the case's hint (shown only for wrong values)."""
-    if message is None or not hint:
-        return message
-    return f"{message}\n  hint:   {hint}"
-
-
-def _matching_mistake(expected: np.ndarray, got: np.ndarray,
-                      mistakes: list[tuple[np.ndarray, str]]) -> str | None:
-    """The explanation of the first mistake that reproduces ``got`` (and changes the answer)."""
-    for wrong, explanation in mistakes:
-        wrong = np.asarray(wrong, dtype=float)
-        if wrong.shape != expected.shape:
-            continue
-        if not np.allclose(wrong, expected, atol=1e-4) and np.allclose(wrong, got, atol=1e-4):
-            return explanation
-    return None
-
-
-def _diagnose_values(expected: dict, got: dict, label: Callable[[int], str], hint: str,
-                     mistakes: list[tuple[np.ndarray, str]]) -> str | None:
-    """Shape and dtype first (no hint), then the values, explained by a matching mistake."""
-    structural = compare_tensors(expected, got, label, atol=math.inf, rtol=math.inf)
-    if structural is not None:
-        return structural
-    message = compare_tensors(expected, got, label)
-    if message is None:
-        return None
-    explanation = _matching_mistake(np.asarray(expected["values"], dtype=float),
-                                    np.asarray(got["values"], dtype=float), mistakes)
-    return f"{message}: {explanation}" if explanation else _with_hint(message, hint)
 
 
 def _powers(gamma: float, length: int) -> np.ndarray:
@@ -124,7 +106,7 @@ def _returns_mistakes(rewards: np.ndarray, gamma: float) -> list[tuple[np.ndarra
 
 def _compare_discounted_returns(case: Case, expected: dict, got: dict) -> str | None:
     rewards = np.asarray(case.inputs["rewards"], dtype=float)
-    return _diagnose_values(expected, got, lambda i: f"G_{i}",
+    return diagnose_values(expected, got, lambda i: f"G_{i}",
                             _RETURNS_HINTS.get(case.name, case.hint),
                             _returns_mistakes(rewards, float(case.inputs["gamma"])))
 
@@ -196,7 +178,7 @@ def _compare_stream_returns(case: Case, expected: dict, got: dict) -> str | None
     ]
     hint = ("G_t = r_t + gamma * (1 - end_t) * G_(t+1), where end_t means step t was the last "
             "of its episode (terminated or truncated)")
-    return _diagnose_values(expected, got, lambda i: f"G_{i}", hint, mistakes)
+    return diagnose_values(expected, got, lambda i: f"G_{i}", hint, mistakes)
 
 
 def _stream_case(name: str, rewards: list, terminated: list, truncated: list,
@@ -285,11 +267,8 @@ def _compare_reinforce_loss(case: Case, expected: dict, got: dict) -> str | None
                 "so use advantages.detach()")
     message = compare_scalars("the loss", expected["loss"], got["loss"])
     if message is not None:
-        for value, explanation in _loss_mistakes(case.inputs):
-            if (not math.isclose(value, expected["loss"], abs_tol=1e-4)
-                    and math.isclose(value, got["loss"], rel_tol=1e-4, abs_tol=1e-4)):
-                return f"{message} ({explanation})"
-        return _with_hint(message, case.hint)
+        return diagnose_scalar(message, expected["loss"], got["loss"],
+                               lambda: _loss_mistakes(case.inputs), case.hint)
     return compare_tensors(expected["logits_grad"], got["logits_grad"],
                            label=lambda i: f"d loss / d logits[{i}]")
 
@@ -334,22 +313,6 @@ def _reinforce_loss_random(rng: np.random.Generator) -> list[Case]:
 ITERATION_ENV = "CartPole-v1"
 
 
-def _flat(tensors: Any) -> list[float]:
-    return torch.cat([t.detach().reshape(-1).double() for t in tensors]).tolist()
-
-
-def _grad_recorder(optimizer: torch.optim.Optimizer, parameters: list[torch.nn.Parameter],
-                   record: dict) -> Any:
-    """Count the optimiser's steps and keep the gradient it sees at the last one; returns the
-    hook's handle (``.remove()`` it after the iteration)."""
-    def hook(opt: torch.optim.Optimizer, args: Any, kwargs: Any) -> None:
-        record["steps"] += 1
-        record["grad"] = _flat([p.grad if p.grad is not None else torch.zeros_like(p)
-                                for p in parameters])
-
-    return optimizer.register_step_pre_hook(hook)
-
-
 @torch_threads(1)  # tiny networks: as in ``train``, one thread is fastest (and never waits)
 def _call_reinforce_iteration(fn: Callable[..., Any], inputs: dict) -> dict:
     """Run ``fn`` for a few iterations from a fixed seed, as the trainer would; plain results.
@@ -374,29 +337,22 @@ def _call_reinforce_iteration(fn: Callable[..., Any], inputs: dict) -> dict:
             value = ValueNetwork(spec.obs_dim, config.baseline_hidden_sizes, config.activation)
             value_optimizer = make_optimizer(value.parameters(), lr=config.alpha_w)
         iterations = []
+        value_parameters = list(value.parameters()) if value is not None else []
         for _ in range(inputs["iterations"]):
-            policy_record = {"steps": 0, "grad": []}
-            value_record = {"steps": 0, "grad": []}
-            hooks = [_grad_recorder(policy_optimizer, list(policy.parameters()), policy_record)]
-            if value_optimizer is not None:
-                hooks.append(_grad_recorder(value_optimizer, list(value.parameters()),
-                                            value_record))
-            try:
+            with StepRecorder(policy_optimizer, policy.parameters()) as policy_record, \
+                    StepRecorder(value_optimizer, value_parameters) as value_record:
                 result = fn(envs, policy, policy_optimizer, value, value_optimizer, config,
                             int(rng.integers(2**31)))
-            finally:
-                for hook in hooks:
-                    hook.remove()
             returns, lengths = _iteration_statistics(result, config.episodes_per_batch)
             iterations.append({"episode_returns": returns, "episode_lengths": lengths,
-                               "policy_steps": policy_record["steps"],
-                               "policy_grad": policy_record["grad"],
-                               "value_steps": value_record["steps"],
-                               "value_grad": value_record["grad"]})
+                               "policy_steps": policy_record.steps,
+                               "policy_grad": policy_record.last_grad,
+                               "value_steps": value_record.steps,
+                               "value_grad": value_record.last_grad})
     finally:
         envs.close()
-    return {"iterations": iterations, "policy": _flat(policy.parameters()),
-            "value": _flat(value.parameters()) if value is not None else []}
+    return {"iterations": iterations, "policy": flat(policy.parameters()),
+            "value": flat(value.parameters()) if value is not None else []}
 
 
 def _iteration_statistics(result: Any, num_envs: int) -> tuple[list[float], list[float]]:
@@ -416,30 +372,6 @@ def _iteration_statistics(result: Any, num_envs: int) -> tuple[list[float], list
                               f"environment, you returned shape {array.shape}")
         plain.append(array.tolist())
     return plain[0], plain[1]
-
-
-def _close(got: list[float], want: list[float], rtol: float = 1e-3) -> bool:
-    got_a, want_a = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
-    if got_a.shape != want_a.shape:
-        return False
-    scale = float(np.abs(want_a).max()) if want_a.size else 0.0
-    return bool(np.allclose(got_a, want_a, rtol=rtol, atol=1e-6 + 1e-4 * scale))
-
-
-def _first_difference(got: list[float], want: list[float], name: str) -> str:
-    got_a, want_a = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
-    index = int(np.argmax(np.abs(got_a - want_a)))
-    return f"{name}[{index}] should be {want_a[index]:.4g}, yours was {got_a[index]:.4g}"
-
-
-def _scale_of(got: list[float], want: list[float]) -> float | None:
-    """``c`` when ``got`` is ``c * want`` (within tolerance), else None."""
-    got_a, want_a = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
-    norm = float(want_a @ want_a)
-    if got_a.shape != want_a.shape or norm == 0:
-        return None
-    c = float(got_a @ want_a) / norm
-    return c if _close(got_a.tolist(), (c * want_a).tolist()) else None
 
 
 class _RawRewards(gym.vector.VectorWrapper):
@@ -521,41 +453,47 @@ def _policy_variants(config: dict) -> list[tuple[Callable[..., Any], str]]:
     return variants
 
 
-def _diagnose_policy_grad(case: Case, expected: dict, got: dict, index: int) -> str:
-    want, have = expected["iterations"][index], got["iterations"][index]
-    where = f"iteration {index + 1}: the policy gradient differs from the trainer's"
-    scale = _scale_of(have["policy_grad"], want["policy_grad"])
+def _policy_grad_scale(want: dict) -> Callable[[float], str]:
+    """What a policy gradient ``scale`` times the trainer's says: the sign, N/M, N."""
     episodes = len(want["episode_lengths"])
     steps = int(sum(want["episode_lengths"]))
-    if scale is not None:
-        if math.isclose(scale, -1.0, rel_tol=1e-2):
-            return (f"{where}: it has the opposite sign (the optimiser minimises the loss, so "
-                    "the loss is minus the objective)")
+    sign = opposite_sign("the optimiser minimises the loss, so the loss is minus the objective")
+
+    def rule(scale: float) -> str:
+        if (explanation := sign(scale)) is not None:
+            return explanation
         if math.isclose(scale, episodes / steps, rel_tol=1e-2):
-            return (f"{where}: it is {scale:.3g} times too large, N/M = {episodes}/{steps}: "
-                    "divide the summed loss by the number of episodes N, not the number of "
-                    "steps M")
+            return (f"it is {scale:.3g} times too large, N/M = {episodes}/{steps}: divide the "
+                    "summed loss by the number of episodes N, not the number of steps M")
         if math.isclose(scale, episodes, rel_tol=1e-2) and episodes > 1:
-            return (f"{where}: it is {episodes} times too large: divide the summed loss by "
-                    f"the number of episodes N = {episodes}")
-        return f"{where}: it is {scale:.3g} times the expected one"
-    if index > 0:
-        accumulated = (np.asarray(want["policy_grad"])
-                       + np.asarray(got["iterations"][index - 1]["policy_grad"])).tolist()
-        if _close(have["policy_grad"], accumulated):
-            return (f"{where}: it is this iteration's gradient plus the last one's: gradients "
-                    "add up in .grad, so call policy_optimizer.zero_grad() before "
-                    "loss.backward()")
-    if index == 0:
-        first_only = {**case.inputs, "iterations": 1}
-        for variant, explanation in _policy_variants(case.inputs["config"]):
-            if _close(have["policy_grad"], _call_reinforce_iteration(
-                    variant, first_only)["iterations"][0]["policy_grad"]):
-                return f"{where}: {explanation}"
-    return (f"{where} ({_first_difference(have['policy_grad'], want['policy_grad'], 'grad')}). "
-            "Check, in order: G_t backwards over each episode's own steps (nothing after its "
-            "end), the weights (the baseline, gamma^t and standardising only as config says), "
-            "the loss -(1/N) sum Psi_t log pi(a_t|s_t)")
+            return (f"it is {episodes} times too large: divide the summed loss by the number "
+                    f"of episodes N = {episodes}")
+        return f"it is {scale:.3g} times the expected one"
+
+    return rule
+
+
+def _diagnose_policy_grad(case: Case, expected: dict, got: dict, index: int) -> str:
+    want, have = expected["iterations"][index], got["iterations"][index]
+    first_only = {**case.inputs, "iterations": 1}
+
+    def slip() -> str | None:  # the slips are tried on the first iteration only
+        return first_slip(_policy_variants(case.inputs["config"]),
+                          lambda variant: _call_reinforce_iteration(
+                              variant, first_only)["iterations"][0]["policy_grad"],
+                          matches=lambda grad: close(have["policy_grad"], grad))
+
+    return diagnose_gradient(
+        f"iteration {index + 1}: the policy gradient differs from the trainer's",
+        have["policy_grad"], want["policy_grad"],
+        "G_t backwards over each episode's own steps (nothing after its end), the weights (the "
+        "baseline, gamma^t and standardising only as config says), the loss -(1/N) sum Psi_t "
+        "log pi(a_t|s_t)",
+        scale_rule=_policy_grad_scale(want),
+        previous=got["iterations"][index - 1]["policy_grad"] if index > 0 else None,
+        accumulated="it is this iteration's gradient plus the last one's: gradients add up in "
+                    ".grad, so call policy_optimizer.zero_grad() before loss.backward()",
+        slip=slip if index == 0 else None)
 
 
 def _diagnose_lengths(case: Case, want: list[float], have: list[float]) -> str:
@@ -576,47 +514,47 @@ def _diagnose_lengths(case: Case, want: list[float], have: list[float]) -> str:
 
 
 def _compare_reinforce_iteration(case: Case, expected: dict, got: dict) -> str | None:
-    for index, (want, have) in enumerate(zip(expected["iterations"], got["iterations"],
-                                             strict=True)):
+    def check(index: int, want: dict, have: dict) -> str | None:
         where = f"iteration {index + 1}"
-        if not _close(have["episode_lengths"], want["episode_lengths"], rtol=0):
+        if not close(have["episode_lengths"], want["episode_lengths"], rtol=0):
             return f"{where}: {_diagnose_lengths(case, want['episode_lengths'], have['episode_lengths'])}"  # noqa: E501
-        if not _close(have["episode_returns"], want["episode_returns"], rtol=1e-4):
+        if not close(have["episode_returns"], want["episode_returns"], rtol=1e-4):
             return (f"{where}: the undiscounted episode returns should be "
                     f"{[round(x, 3) for x in want['episode_returns']]}, yours were "
                     f"{[round(x, 3) for x in have['episode_returns']]}: sum each episode's "
                     "rewards up to its own end")
         if have["policy_steps"] != 1:
-            return (f"{where}: policy_optimizer.step() was called {have['policy_steps']} "
-                    "times; one iteration takes exactly one step of the optimiser you are "
-                    "given")
-        if not _close(have["policy_grad"], want["policy_grad"]):
+            return step_count(where, "policy_optimizer", have["policy_steps"],
+                              "one iteration takes exactly one step of the optimiser you are "
+                              "given")
+        if not close(have["policy_grad"], want["policy_grad"]):
             return _diagnose_policy_grad(case, expected, got, index)
         if want["value_steps"] != have["value_steps"]:
-            return (f"{where}: value_optimizer.step() was called {have['value_steps']} times; "
-                    "with a baseline, train V_w once per iteration")
-        if not _close(have["value_grad"], want["value_grad"]):
-            scale = _scale_of(have["value_grad"], want["value_grad"])
+            return step_count(where, "value_optimizer", have["value_steps"],
+                              "with a baseline, train V_w once per iteration")
+        if not close(have["value_grad"], want["value_grad"]):
+            scale = scale_of(have["value_grad"], want["value_grad"])
             detail = f" (it is {scale:.3g} times the expected one)" if scale else ""
             return (f"{where}: the baseline's gradient differs{detail}: its loss is the mean "
                     "over the M steps of (V_w(s_t) - G_t)^2, with G_t the plain reward-to-go "
                     "(no gamma^t, not standardised, no baseline subtracted)")
-    if not _close(got["policy"], expected["policy"]):
-        return ("the policy's final parameters differ from the trainer's "
-                f"({_first_difference(got['policy'], expected['policy'], 'theta')}): use "
-                "the optimiser you are given, and change the parameters only through its step")
-    if not _close(got["value"], expected["value"]):
-        return ("the baseline's final parameters differ "
-                f"({_first_difference(got['value'], expected['value'], 'w')})")
-    return None
+        return None
+
+    def final(key: str, difference: str) -> str:
+        if key == "policy":
+            return (f"the policy's final parameters differ from the trainer's ({difference}): "
+                    "use the optimiser you are given, and change the parameters only through "
+                    "its step")
+        return f"the baseline's final parameters differ ({difference})"
+
+    return (compare_updates(expected, got, check, key="iterations")
+            or final_parameters(expected, got, [("policy", "theta"), ("value", "w")], final))
 
 
-def _iteration_case(name: str, seed: int, time_limit: int = 500, iterations: int = 3,
-                    **config: Any) -> Case:
-    settings = {"episodes_per_batch": 4, "hidden_sizes": [16], "baseline_hidden_sizes": [16],
-                "alpha": 0.01, "alpha_w": 0.01, **config}
-    return Case(name, {"seed": seed, "time_limit": time_limit, "iterations": iterations,
-                       "config": settings})
+_iteration_case = case_builder({"episodes_per_batch": 4, "hidden_sizes": [16],
+                                "baseline_hidden_sizes": [16], "alpha": 0.01, "alpha_w": 0.01},
+                               time_limit=500, iterations=3)
+"""``_iteration_case(name, seed, time_limit=500, iterations=3, **config)``."""
 
 
 def _reinforce_iteration_cases() -> list[Case]:

@@ -31,6 +31,17 @@ from rlcourse.algos.dqn import (
     td_loss,
     td_target,
 )
+from rlcourse.exercises.harness import (
+    SeededReplay,
+    StepRecorder,
+    check_in_order,
+    close,
+    first_slip,
+    flat,
+    flat_grads,
+    step_count,
+    update_case,
+)
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
 from rlcourse.exercises.spec import (
     Case,
@@ -761,25 +772,16 @@ def _networks(seed: int, obs_dim: int, num_actions: int,
     return QNetwork(spec), QNetwork(spec)
 
 
-def _flat_params(net: torch.nn.Module) -> list[float]:
-    return torch.cat([p.detach().reshape(-1).double() for p in net.parameters()]).tolist()
-
-
-def _flat_grads(net: torch.nn.Module) -> list[float]:
-    return torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1)
-                      .double() for p in net.parameters()]).tolist()
+def _as_sample(t: Transitions) -> ReplaySample:
+    """The transitions as tensors (``torch.from_numpy``: no copies)."""
+    return ReplaySample(**{name: torch.from_numpy(np.asarray(getattr(t, name)))
+                           for name in SeededReplay.FIELDS})
 
 
 def _loss_setup(inputs: dict) -> tuple[ReplaySample, QNetwork, QNetwork]:
     rng = np.random.default_rng(inputs["seed"])
-    t = _random_transitions(rng, inputs["batch_size"], inputs["obs_dim"],
-                            inputs["num_actions"], inputs["max_n"])
-    batch = ReplaySample(obs=torch.from_numpy(t.obs), actions=torch.from_numpy(t.actions),
-                         rewards=torch.from_numpy(t.rewards),
-                         next_obs=torch.from_numpy(t.next_obs),
-                         terminated=torch.from_numpy(t.terminated),
-                         truncated=torch.from_numpy(t.truncated),
-                         n_steps=torch.from_numpy(t.n_steps))
+    batch = _as_sample(_random_transitions(rng, inputs["batch_size"], inputs["obs_dim"],
+                                           inputs["num_actions"], inputs["max_n"]))
     q_net, target_net = _networks(inputs["seed"], inputs["obs_dim"], inputs["num_actions"])
     return batch, q_net, target_net
 
@@ -800,8 +802,8 @@ def _loss_and_gradients(fn: Callable[..., Any], inputs: dict) -> dict:
         raise WrongOutput("your loss carries no gradient: only the target y is computed "
                           "without gradients, Q_theta(s_j, a_j) must keep them")
     loss.backward()
-    target_grads = np.asarray(_flat_grads(target_net))
-    return {"loss": float(loss.detach()), "q_grad": _flat_grads(q_net),
+    target_grads = np.asarray(flat_grads(target_net.parameters()))
+    return {"loss": float(loss.detach()), "q_grad": flat_grads(q_net.parameters()),
             "target_grad": float(np.abs(target_grads).sum())}
 
 
@@ -884,28 +886,6 @@ def _dqn_loss_random(rng: np.random.Generator) -> list[Case]:
 UPDATE_METRICS = ("loss", "mean_q", "grad_norm")
 
 
-class _SeededReplay:
-    """A replay memory holding ``transitions`` whose ``sample`` draws uniformly, with
-    replacement, from its own seeded generator, like ``ReplayBuffer.sample``.
-
-    It does not call ``sample_minibatch``: while grading, the exercises' references (that one
-    included) are disabled in the student's process, and this memory must work there."""
-
-    def __init__(self, transitions: Transitions, seed: int) -> None:
-        self.transitions = transitions
-        self.rng = np.random.default_rng(seed)
-
-    def __len__(self) -> int:
-        return len(self.transitions)
-
-    def sample(self, batch_size: int) -> ReplaySample:
-        index = self.rng.integers(0, len(self.transitions), size=batch_size)
-        t = self.transitions
-        return ReplaySample(**{name: torch.from_numpy(np.asarray(getattr(t, name))[index])
-                               for name in ("obs", "actions", "rewards", "next_obs",
-                                            "terminated", "truncated", "n_steps")})
-
-
 def _call_dqn_update(fn: Callable[..., Any], inputs: dict) -> dict:
     with torch_threads(1):  # tiny networks: more threads only cost time
         return _run_updates(fn, inputs)
@@ -920,40 +900,35 @@ def _run_updates(fn: Callable[..., Any], inputs: dict) -> dict:
     grow into different parameters."""
     memory, settings = inputs["memory"], inputs["config"]
     rng = np.random.default_rng(inputs["seed"])
-    replay = _SeededReplay(_random_transitions(rng, memory["size"], memory["obs_dim"],
-                                               memory["num_actions"], memory["max_n"]),
-                           seed=inputs["seed"])
+    replay = SeededReplay(_as_sample(_random_transitions(rng, memory["size"], memory["obs_dim"],
+                                                         memory["num_actions"],
+                                                         memory["max_n"])),
+                          seed=inputs["seed"])
     q_net, target_net = _networks(inputs["seed"], memory["obs_dim"], memory["num_actions"])
     optimizer = torch.optim.SGD(q_net.parameters(), lr=inputs["lr"])
     config = DQNConfig(buffer_size=memory["capacity"], **settings)
-    calls: dict[str, list] = {"samples": [], "steps": []}
-    sample = replay.sample
-
-    def counted_sample(batch_size: int) -> ReplaySample:
-        calls["samples"].append(int(batch_size))
-        return sample(batch_size)
-
-    replay.sample = counted_sample  # type: ignore[method-assign]
-    optimizer.register_step_pre_hook(lambda *args: calls["steps"].append(1))
     updates = []
-    for _ in range(inputs["updates"]):
-        calls["samples"], calls["steps"] = [], []
-        metrics = fn(replay, q_net, target_net, optimizer, config)
-        if not isinstance(metrics, dict) or not set(UPDATE_METRICS) <= set(metrics):
-            keys = sorted(metrics) if isinstance(metrics, dict) else type(metrics).__name__
-            raise WrongOutput(f"dqn_update should return a dict with the keys "
-                              f"{list(UPDATE_METRICS)} (as the package's does), got {keys}")
-        values = {}
-        for key in UPDATE_METRICS:
-            try:
-                values[key] = float(metrics[key])
-            except (TypeError, ValueError):
-                raise WrongOutput(f"metrics[{key!r}] should be a number, got "
-                                  f"{type(metrics[key]).__name__}") from None
-        updates.append({**values, "samples": list(calls["samples"]),
-                        "steps": len(calls["steps"]), "q": _flat_params(q_net),
-                        "target": _flat_params(target_net)})
-    return {"updates": updates, "target_grad": float(np.abs(_flat_grads(target_net)).sum())}
+    with StepRecorder(optimizer) as record:
+        for _ in range(inputs["updates"]):
+            replay.requests.clear()
+            record.clear()
+            metrics = fn(replay, q_net, target_net, optimizer, config)
+            if not isinstance(metrics, dict) or not set(UPDATE_METRICS) <= set(metrics):
+                keys = sorted(metrics) if isinstance(metrics, dict) else type(metrics).__name__
+                raise WrongOutput(f"dqn_update should return a dict with the keys "
+                                  f"{list(UPDATE_METRICS)} (as the package's does), got {keys}")
+            values = {}
+            for key in UPDATE_METRICS:
+                try:
+                    values[key] = float(metrics[key])
+                except (TypeError, ValueError):
+                    raise WrongOutput(f"metrics[{key!r}] should be a number, got "
+                                      f"{type(metrics[key]).__name__}") from None
+            updates.append({**values, "samples": list(replay.requests), "steps": record.steps,
+                            "q": flat(q_net.parameters()),
+                            "target": flat(target_net.parameters())})
+    return {"updates": updates,
+            "target_grad": float(np.abs(flat_grads(target_net.parameters())).sum())}
 
 
 def _slipped_update(slip: str) -> Callable[..., Any]:
@@ -1028,10 +1003,9 @@ UPDATE_SLIPS = {
 }
 
 
-def _close_lists(want: list, have: list, rtol: float = 1e-4, atol: float = 1e-6) -> bool:
-    want_a, have_a = np.asarray(want, dtype=float), np.asarray(have, dtype=float)
-    return want_a.shape == have_a.shape and bool(np.allclose(want_a, have_a, rtol=rtol,
-                                                             atol=atol, equal_nan=True))
+def _close_lists(want: list, have: list) -> bool:
+    """DQN's tolerance: relative to ``have`` (it has always been), NaN equal to NaN."""
+    return close(want, have, rtol=1e-4, atol=1e-6, equal_nan=True)
 
 
 def _same_run(a: dict, b: dict) -> bool:
@@ -1041,11 +1015,10 @@ def _same_run(a: dict, b: dict) -> bool:
 
 
 def _update_slip(case: Case, expected: dict, got: dict) -> str | None:
-    for slip, explanation in UPDATE_SLIPS.items():
-        variant = _call_dqn_update(_slipped_update(slip), case.inputs)
-        if not _same_run(variant, expected) and _same_run(variant, got):
-            return explanation
-    return None
+    return first_slip(UPDATE_SLIPS.items(),
+                      lambda slip: _call_dqn_update(_slipped_update(slip), case.inputs),
+                      matches=lambda variant: _same_run(variant, got),
+                      differs=lambda variant: not _same_run(variant, expected))
 
 
 def _compare_dqn_update(case: Case, expected: dict, got: dict) -> str | None:
@@ -1059,8 +1032,8 @@ def _compare_dqn_update(case: Case, expected: dict, got: dict) -> str | None:
             return (f"{where}: you sampled {have['samples'][0]} transitions; the minibatch "
                     f"size is config.batch_size = {settings['batch_size']}")
         if have["steps"] != 1:
-            return (f"{where}: optimizer.step() was called {have['steps']} times; one update "
-                    "is exactly one step of the optimiser you are given")
+            return step_count(where, "optimizer", have["steps"],
+                              "one update is exactly one step of the optimiser you are given")
     if got["target_grad"] > 0:
         return ("the loss's gradient reached the target network: compute the targets y under "
                 "torch.no_grad(), they are constants of the regression")
@@ -1097,21 +1070,22 @@ def _compare_dqn_update(case: Case, expected: dict, got: dict) -> str | None:
     slip = _update_slip(case, expected, got)
     if slip is not None:
         return f"{message} ({slip})"
-    return (f"{message}. Check, in order: one minibatch from replay.sample; y = r + "
-            "gamma^n (1 - terminated) Q_target(s', a*) without gradients (a* from the online "
-            "network when config.double); the Huber or squared loss of Q(s_j, a_j); "
-            "zero_grad, backward, clip, step; the soft update when tau < 1")
+    return check_in_order(message, "one minibatch from replay.sample; y = r + gamma^n (1 - "
+                          "terminated) Q_target(s', a*) without gradients (a* from the online "
+                          "network when config.double); the Huber or squared loss of Q(s_j, "
+                          "a_j); zero_grad, backward, clip, step; the soft update when tau < 1")
+
+
+UPDATE_DEFAULTS = {"batch_size": 8, "gamma": 0.99, "double": False, "tau": 1.0,
+                   "max_grad_norm": 10.0, "loss": "huber"}
 
 
 def _update_case(name: str, seed: int, hint: str = "", size: int = 24, capacity: int = 32,
                  max_n: int = 1, num_actions: int = 3, updates: int = 3, lr: float = 0.05,
                  **config: Any) -> Case:
-    settings = {"batch_size": 8, "gamma": 0.99, "double": False, "tau": 1.0,
-                "max_grad_norm": 10.0, "loss": "huber", **config}
-    return Case(name, {"seed": seed, "updates": updates, "lr": lr,
-                       "memory": {"capacity": capacity, "size": size, "obs_dim": 4,
-                                  "num_actions": num_actions, "max_n": max_n},
-                       "config": settings}, hint)
+    return update_case(name, UPDATE_DEFAULTS, config, hint, seed=seed, updates=updates, lr=lr,
+                       memory={"capacity": capacity, "size": size, "obs_dim": 4,
+                               "num_actions": num_actions, "max_n": max_n})
 
 
 def _dqn_update_cases() -> list[Case]:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -27,22 +26,22 @@ from rlcourse.algos.a2c import (
     Rollout,
     a2c_loss,
     a2c_update,
-    collect_rollout,
     make_optimizer,
 )
-from rlcourse.envs.vector import make_vector_env
-from rlcourse.exercises.lesson02 import (
-    _close,
-    _diagnose_values,
-    _first_difference,
-    _flat,
-    _scale_of,
+from rlcourse.exercises.harness import (
+    StepRecorder,
+    actor_critic_updates,
+    case_builder,
+    compare_run,
+    diagnose_rollout_update,
+    diagnose_scalar,
+    diagnose_values,
+    gradient_difference,
+    step_count,
 )
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
 from rlcourse.exercises.spec import Case, Exercise, WrongOutput, compare_scalars, tensor_to_plain
-from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
-from rlcourse.seeding import seed_everything
-from rlcourse.training import VectorStepper
+from rlcourse.networks import ActorCritic
 
 LESSON = "05_actor_critic"
 
@@ -119,7 +118,7 @@ def _td_mistakes(inputs: dict) -> list[tuple[np.ndarray, str]]:
 
 
 def _compare_td_errors(case: Case, expected: dict, got: dict) -> str | None:
-    return _diagnose_values(expected, got, _label(case.inputs, "delta"),
+    return diagnose_values(expected, got, _label(case.inputs, "delta"),
                             case.hint or "delta_t = r_t + gamma (1 - terminated_t) "
                                          "values[t + 1] - values[t]",
                             _td_mistakes(case.inputs))
@@ -240,7 +239,7 @@ def _gae_mistakes(inputs: dict) -> list[tuple[np.ndarray, str]]:
 
 
 def _compare_gae(case: Case, expected: dict, got: dict) -> str | None:
-    return _diagnose_values(expected, got, _label(case.inputs, "A"),
+    return diagnose_values(expected, got, _label(case.inputs, "A"),
                             case.hint or "A_t = delta_t + gamma lambda (1 - ended_t) A_(t+1), "
                                          "backwards from A_T = 0",
                             _gae_mistakes(case.inputs))
@@ -365,27 +364,15 @@ def _compare_loss(case: Case, expected: dict, got: dict) -> str | None:
                 "(semi-gradient TD), so use returns.detach()")
     message = compare_scalars("the loss", expected["loss"], got["loss"])
     if message is not None:
-        for value, explanation in _loss_mistakes(case.inputs):
-            if (not math.isclose(value, expected["loss"], abs_tol=1e-4)
-                    and math.isclose(value, got["loss"], rel_tol=1e-4, abs_tol=1e-4)):
-                return f"{message} ({explanation})"
-        hint = case.hint or ("L = -mean(log_prob * A) + vf_coef * mean((V - R)^2) - ent_coef "
-                             "* mean(H)")
-        return f"{message}\n  hint:   {hint}"
+        return diagnose_scalar(message, expected["loss"], got["loss"],
+                               lambda: _loss_mistakes(case.inputs),
+                               case.hint or ("L = -mean(log_prob * A) + vf_coef * mean((V - "
+                                             "R)^2) - ent_coef * mean(H)"))
     for key, what in (("logits_grad", "d loss / d logits"), ("values_grad", "d loss / d V")):
-        message = _compare_plain(expected[key], got[key], what)
+        message = gradient_difference(expected[key], got[key], what, 1e-5,
+                                      "use the tensors you are given, not copies or constants")
         if message is not None:
             return message
-    return None
-
-
-def _compare_plain(expected: dict, got: dict, what: str) -> str | None:
-    want = np.asarray(expected["values"], dtype=float).reshape(-1)
-    have = np.asarray(got["values"], dtype=float).reshape(-1)
-    if want.shape != have.shape or not np.allclose(want, have, rtol=1e-4, atol=1e-5):
-        return (f"{what} differs from the reference ({_first_difference(have.tolist(), want.tolist(), what)}"  # noqa: E501
-                "): the loss has the right value but not the right dependence on the inputs; "
-                "use the tensors you are given, not copies or constants")
     return None
 
 
@@ -439,47 +426,16 @@ def _call_a2c_update(fn: Callable[..., Any], inputs: dict,
     builds them; the gradient each optimiser step used and the final parameters come back
     as numbers. ``alter`` changes each rollout before ``fn`` sees it (the mistakes below).
     """
+    def describe(index: int, rollout: Rollout, metrics: dict, record: StepRecorder,
+                 model: ActorCritic) -> dict:
+        return {"steps": record.steps, "grad": record.last_grad,
+                "ended": int((rollout.terminated | rollout.truncated).sum()),
+                "truncated": int(rollout.truncated.sum())}
+
     config = A2CConfig(env_id=UPDATE_ENV, **inputs["config"])
-    seed_everything(inputs["seed"])
-    envs = make_vector_env(UPDATE_ENV, config.num_envs,
-                           {"max_episode_steps": inputs["time_limit"]})
-    stepper = VectorStepper(envs, inputs["seed"], obs_dtype=np.float32)
-    try:
-        spec = ActorCriticSpec(policy_spec_for(envs.single_observation_space,
-                                               envs.single_action_space, config.hidden_sizes,
-                                               config.activation),
-                               config.shared_trunk, list(config.value_hidden_sizes))
-        model = ActorCritic(spec)
-        optimizer = make_optimizer(model, config)
-        parameters = list(model.parameters())
-        updates = []
-        for _ in range(inputs["updates"]):
-            rollout = collect_rollout(stepper, model, config.n_steps, envs.single_action_space)
-            record = {"steps": 0, "grad": []}
-
-            def hook(opt: Any, args: Any, kwargs: Any, record: dict = record) -> None:
-                record["steps"] += 1
-                record["grad"] = _flat([p.grad if p.grad is not None else torch.zeros_like(p)
-                                        for p in parameters])
-
-            handle = optimizer.register_step_pre_hook(hook)
-            try:
-                with warnings.catch_warnings():
-                    # The trainer's explained variance of a one-transition rollout is NaN
-                    # (and torch warns about it); that is not the student's concern here.
-                    warnings.simplefilter("ignore", UserWarning)
-                    metrics = fn(model, optimizer, alter(rollout) if alter else rollout, config)
-            finally:
-                handle.remove()
-            if not isinstance(metrics, dict):
-                raise WrongOutput(f"a2c_update should return a dict of metrics (the trainer "
-                                  f"logs it), got {type(metrics).__name__}")
-            updates.append({"steps": record["steps"], "grad": record["grad"],
-                            "ended": int((rollout.terminated | rollout.truncated).sum()),
-                            "truncated": int(rollout.truncated.sum())})
-    finally:
-        stepper.close()
-    return {"updates": updates, "parameters": _flat(model.parameters())}
+    return actor_critic_updates(fn, inputs, config, UPDATE_ENV,
+                                lambda model: make_optimizer(model, config), "a2c_update",
+                                describe, alter)
 
 
 def _with_config(**changes: Any) -> Callable[..., Any]:
@@ -540,53 +496,31 @@ def _update_variants(inputs: dict) -> list[tuple[Callable[..., Any], Any, str]]:
     return variants
 
 
-def _diagnose_update(case: Case, expected: dict, got: dict, index: int) -> str:
-    want, have = expected["updates"][index], got["updates"][index]
-    where = f"update {index + 1}: the gradient differs from the trainer's"
-    scale = _scale_of(have["grad"], want["grad"])
-    if scale is not None and math.isclose(scale, -1.0, rel_tol=1e-2):
-        return (f"{where}: it has the opposite sign (the loss is minus the objective for the "
-                "policy and plus the squared error for the value)")
-    if index > 0:
-        accumulated = (np.asarray(want["grad"])
-                       + np.asarray(got["updates"][index - 1]["grad"])).tolist()
-        if _close(have["grad"], accumulated):
-            return (f"{where}: it is this update's gradient plus the last one's: call "
-                    "optimizer.zero_grad() before loss.backward()")
-    # A slip reproduces the student's whole run (the rollouts follow the parameters), so the
-    # variant's gradient at this update is the student's exactly when it is the same slip.
-    for update, alter, explanation in _update_variants(case.inputs):
-        variant = _call_a2c_update(update, {**case.inputs, "updates": index + 1}, alter)
-        grad = variant["updates"][index]["grad"]
-        if not _close(grad, want["grad"]) and _close(have["grad"], grad):
-            return f"{where}: {explanation}"
-    return (f"{where} ({_first_difference(have['grad'], want['grad'], 'grad')}). Check, in "
-            "order: the values of all T + 1 observations (the last without gradient), GAE with "
-            "terminated and truncated as given, only the valid rows, G^lambda_t = A_t + V(s_t), "
-            "the loss of exercise 3, clipping")
-
-
 def _compare_a2c_update(case: Case, expected: dict, got: dict) -> str | None:
-    for index, (want, have) in enumerate(zip(expected["updates"], got["updates"],
-                                             strict=True)):
+    def check(index: int, want: dict, have: dict) -> str | None:
         if have["steps"] != 1:
-            return (f"update {index + 1}: optimizer.step() was called {have['steps']} times; "
-                    "one update takes exactly one step of the optimiser you are given")
-        if not _close(have["grad"], want["grad"]):
-            return _diagnose_update(case, expected, got, index)
-    if not _close(got["parameters"], expected["parameters"]):
-        return ("the final parameters differ from the trainer's "
-                f"({_first_difference(got['parameters'], expected['parameters'], 'theta')}): "
-                "change them only through the optimiser's step")
-    return None
+            return step_count(f"update {index + 1}", "optimizer", have["steps"],
+                              "one update takes exactly one step of the optimiser you are given")
+        return None
+
+    def diagnose(index: int) -> str:
+        return diagnose_rollout_update(
+            case, expected, got, index, f"update {index + 1}: the gradient differs from the "
+            "trainer's", "the values of all T + 1 observations (the last without gradient), "
+            "GAE with terminated and truncated as given, only the valid rows, G^lambda_t = A_t "
+            "+ V(s_t), the loss of exercise 3, clipping", _update_variants(case.inputs),
+            _call_a2c_update, accumulated="it is this update's gradient plus the last one's: "
+                                          "call optimizer.zero_grad() before loss.backward()")
+
+    return compare_run(expected, got, check, "the final parameters differ from the trainer's "
+                                             "({difference}): change them only through the "
+                                             "optimiser's step", diagnose)
 
 
-def _update_case(name: str, seed: int, time_limit: int = 500, updates: int = 3,
-                 **config: Any) -> Case:
-    settings = {"num_envs": 4, "n_steps": 8, "hidden_sizes": [16], "value_hidden_sizes": [16],
-                "gae_lambda": 0.95, "optimizer": "adam", "learning_rate": 1e-3, **config}
-    return Case(name, {"seed": seed, "time_limit": time_limit, "updates": updates,
-                       "config": settings})
+_update_case = case_builder({"num_envs": 4, "n_steps": 8, "hidden_sizes": [16],
+                             "value_hidden_sizes": [16], "gae_lambda": 0.95, "optimizer": "adam",
+                             "learning_rate": 1e-3}, time_limit=500, updates=3)
+"""``_update_case(name, seed, time_limit=500, updates=3, **config)``."""
 
 
 def _a2c_update_cases() -> list[Case]:

@@ -15,9 +15,7 @@ state PyTorch creates on the first step (in one process that is the same arithme
 from __future__ import annotations
 
 import dataclasses
-import math
 import multiprocessing as mp
-import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -29,14 +27,21 @@ from torch import nn
 from rlcourse.advantages import generalized_advantages
 from rlcourse.algos.a2c import Rollout
 from rlcourse.algos.a3c import A3CConfig, a3c_update, collect_worker_rollout, share_optimizer_state
-from rlcourse.envs.vector import make_vector_env
-from rlcourse.exercises.lesson02 import _close, _first_difference, _flat, _scale_of
+from rlcourse.exercises.harness import (
+    case_builder,
+    close,
+    compare_run,
+    diagnose_rollout_update,
+    first_difference,
+    flat,
+    run_update,
+    seeded_rollouts,
+    step_count,
+)
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
 from rlcourse.exercises.spec import Case, Exercise, WrongOutput
 from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
-from rlcourse.seeding import seed_everything
 from rlcourse.threads import torch_threads
-from rlcourse.training import VectorStepper
 
 LESSON = "06_a3c"
 
@@ -135,14 +140,14 @@ def _call_share(fn: Callable[..., Any], inputs: dict) -> dict:
         worker.kill()
         worker.join()
     receive.close()
-    seen = {"parameters": _flat(parameters), "state": _state_values(optimizer, parameters)}
+    seen = {"parameters": flat(parameters), "state": _state_values(optimizer, parameters)}
     main_error = ""
     try:
         _step_with_fixed_gradients(optimizer, parameters, inputs["worker_steps"], 1)
     except Exception as error:  # noqa: BLE001
         main_error = f"{type(error).__name__}: {error}"[:300]
     return {"summary": summary, "worker": worker_report, "seen": seen, "main_error": main_error,
-            "final": _flat(parameters), "shapes": [list(p.shape) for p in parameters]}
+            "final": flat(parameters), "shapes": [list(p.shape) for p in parameters]}
 
 
 def _describe_shape(shape: list[int]) -> str:
@@ -220,17 +225,17 @@ def _compare_share(case: Case, expected: dict, got: dict) -> str | None:
         return f"the forked worker's optimizer.step() failed: {got['worker']}"
     for key, values in expected["seen"]["state"].items():
         have = got["seen"]["state"].get(key)
-        if have is None or not _close(have, values):
+        if have is None or not close(have, values):
             return (f"after {k} step(s) in a forked worker, the main process should see the "
                     f"worker's state['{key}']"
                     + ("" if have is None else
-                       f" ({_first_difference(have, values, key)})")
+                       f" ({first_difference(have, values, key)})")
                     + ": the statistics must be the very tensors the worker updates in place")
     if got["main_error"]:
         return f"a step in the main process after the worker's failed: {got['main_error']}"
-    if not _close(got["final"], expected["final"]):
+    if not close(got["final"], expected["final"]):
         return (f"after {k} step(s) in the worker and one in the main process the parameters "
-                f"differ from the reference's ({_first_difference(got['final'], expected['final'], 'theta')})"  # noqa: E501
+                f"differ from the reference's ({first_difference(got['final'], expected['final'], 'theta')})"  # noqa: E501
                 ": every process must step with the same statistics")
     return None
 
@@ -306,58 +311,37 @@ def _call_a3c_update(fn: Callable[..., Any], inputs: dict,
     it (the mistakes below).
     """
     config = A3CConfig(env_id=UPDATE_ENV, **inputs["config"])
-    seed_everything(inputs["seed"])
-    envs = make_vector_env(UPDATE_ENV, 1, {"max_episode_steps": inputs["time_limit"]})
-    stepper = VectorStepper(envs, inputs["seed"], obs_dtype=np.float32)
-    try:
-        spec = ActorCriticSpec(policy_spec_for(envs.single_observation_space,
-                                               envs.single_action_space, config.hidden_sizes,
-                                               config.activation),
-                               config.shared_trunk, list(config.value_hidden_sizes))
+    with seeded_rollouts(UPDATE_ENV, config, inputs["seed"], inputs["time_limit"],
+                         1) as (envs, stepper, spec):
         global_model = ActorCritic(spec).share_memory()
         local_model = ActorCritic(spec)
         optimizer = _plain_optimizer(global_model, config)
-        shared = list(global_model.parameters())
         updates = []
         for _ in range(inputs["updates"]):
             local_model.load_state_dict(global_model.state_dict())
             rollout = collect_worker_rollout(stepper, local_model, config.t_max,
                                              envs.single_action_space)
             pulled = [p.detach().clone() for p in local_model.parameters()]
-            record = {"steps": 0, "grad": [], "missing": 0, "global_forwards": 0}
-
-            def hook(opt: Any, args: Any, kwargs: Any, record: dict = record) -> None:
-                record["steps"] += 1
-                record["missing"] = sum(p.grad is None for p in shared)
-                record["grad"] = _flat([p.grad if p.grad is not None else torch.zeros_like(p)
-                                        for p in shared])
-
-            handles = [optimizer.register_step_pre_hook(hook),
-                       *_count_grad_forwards(global_model, record)]
+            forwards = {"global_forwards": 0}
+            handles = _count_grad_forwards(global_model, forwards)
             try:
-                with warnings.catch_warnings():
-                    # The explained variance of a one-transition rollout is NaN (torch warns).
-                    warnings.simplefilter("ignore", UserWarning)
-                    metrics = fn(local_model, global_model, optimizer,
-                                 alter(rollout) if alter else rollout, config)
+                _, record = run_update(fn, (local_model, global_model, optimizer,
+                                            alter(rollout) if alter else rollout, config),
+                                       optimizer, global_model.parameters(), "a3c_update",
+                                       "the worker sends it to the main process")
             finally:
                 for handle in handles:
                     handle.remove()
-            if not isinstance(metrics, dict):
-                raise WrongOutput(f"a3c_update should return a dict of metrics (the worker "
-                                  f"sends it to the main process), got {type(metrics).__name__}")
             local_changed = any(not torch.equal(a, b) for a, b in
                                 zip(pulled, local_model.parameters(), strict=True))
-            updates.append({"steps": record["steps"], "grad": record["grad"],
-                            "missing": record["missing"], "local_changed": local_changed,
-                            "global_forwards": record["global_forwards"],
+            updates.append({"steps": record.steps, "grad": record.last_grad,
+                            "missing": record.last_missing, "local_changed": local_changed,
+                            "global_forwards": forwards["global_forwards"],
                             "length": int(rollout.valid.sum()),
                             "terminated": int(rollout.terminated.sum()),
                             "truncated": int(rollout.truncated.sum()),
                             "reset_row": not bool(rollout.valid.all())})
-    finally:
-        stepper.close()
-    return {"updates": updates, "parameters": _flat(global_model.parameters())}
+    return {"updates": updates, "parameters": flat(global_model.parameters())}
 
 
 def _with_config(**changes: Any) -> Callable[..., Any]:
@@ -462,29 +446,8 @@ def _update_variants(inputs: dict) -> list[tuple[Callable[..., Any], Any, str]]:
     return variants
 
 
-def _diagnose_update(case: Case, expected: dict, got: dict, index: int) -> str:
-    want, have = expected["updates"][index], got["updates"][index]
-    where = (f"update {index + 1}: the gradient on the shared parameters differs from the "
-             "reference's")
-    scale = _scale_of(have["grad"], want["grad"])
-    if scale is not None and math.isclose(scale, -1.0, rel_tol=1e-2):
-        return (f"{where}: it has the opposite sign (the loss is minus the objective for the "
-                "policy and plus the squared error for the value)")
-    # A slip reproduces the student's whole run (the rollouts follow the parameters), so the
-    # variant's gradient at this update is the student's exactly when it is the same slip.
-    for update, alter, explanation in _update_variants(case.inputs):
-        variant = _call_a3c_update(update, {**case.inputs, "updates": index + 1}, alter)
-        grad = variant["updates"][index]["grad"]
-        if not _close(grad, want["grad"]) and _close(have["grad"], grad):
-            return f"{where}: {explanation}"
-    return (f"{where} ({_first_difference(have['grad'], want['grad'], 'grad')}). Check, in "
-            "order: V of the rollout's states with gradient and of rollout.obs[-1] without, the "
-            "returns backwards from the bootstrap, only the valid rows, the loss, clipping")
-
-
 def _compare_a3c_update(case: Case, expected: dict, got: dict) -> str | None:
-    for index, (want, have) in enumerate(zip(expected["updates"], got["updates"],
-                                             strict=True)):
+    def check(index: int, want: dict, have: dict) -> str | None:
         label = f"update {index + 1}"
         if have["steps"] == 0 and have["local_changed"]:
             return (f"{label}: you changed the local network's parameters and never stepped "
@@ -492,13 +455,12 @@ def _compare_a3c_update(case: Case, expected: dict, got: dict) -> str | None:
                     "pull, so the step must move the shared parameters (optimizer holds the "
                     "global_model's)")
         if have["steps"] != 1:
-            return (f"{label}: optimizer.step() was called {have['steps']} times; one update "
-                    "takes exactly one step of the optimizer you are given")
+            return step_count(label, "optimizer", have["steps"],
+                              "one update takes exactly one step of the optimizer you are given")
         if have["local_changed"]:
             return (f"{label}: the local network's parameters changed: only the shared ones "
                     "should; the worker refreshes its local copy before every rollout")
-        if have["missing"] == len(got["updates"][index]["grad"]) or (
-                have["missing"] and not any(have["grad"])):
+        if have["missing"] == len(have["grad"]) or (have["missing"] and not any(have["grad"])):
             return (f"{label}: the optimizer stepped with no gradient on the shared parameters "
                     "(their .grad is None), so it changed nothing: hand the local gradients "
                     "over, global_param.grad = local_param.grad for each pair")
@@ -509,22 +471,24 @@ def _compare_a3c_update(case: Case, expected: dict, got: dict) -> str | None:
             return (f"{label}: you ran the global network with gradients enabled: compute the "
                     "loss with local_model (the other workers keep changing the shared "
                     "parameters) and hand its gradients to the shared parameters")
-        if not _close(have["grad"], want["grad"]):
-            return _diagnose_update(case, expected, got, index)
-    if not _close(got["parameters"], expected["parameters"]):
-        return ("the final shared parameters differ from the reference's "
-                f"({_first_difference(got['parameters'], expected['parameters'], 'theta')}): "
-                "change them only through the optimizer's step")
-    return None
+        return None
+
+    def diagnose(index: int) -> str:
+        return diagnose_rollout_update(
+            case, expected, got, index, f"update {index + 1}: the gradient on the shared "
+            "parameters differs from the reference's", "V of the rollout's states with gradient "
+            "and of rollout.obs[-1] without, the returns backwards from the bootstrap, only the "
+            "valid rows, the loss, clipping", _update_variants(case.inputs), _call_a3c_update)
+
+    return compare_run(expected, got, check, "the final shared parameters differ from the "
+                                             "reference's ({difference}): change them only "
+                                             "through the optimizer's step", diagnose)
 
 
-def _update_case(name: str, seed: int, time_limit: int = 500, updates: int = 4,
-                 **config: Any) -> Case:
-    settings = {"t_max": 5, "hidden_sizes": [16], "value_hidden_sizes": [16],
-                "optimizer": "rmsprop", "learning_rate": 7e-4, "ent_coef": 0.01,
-                "max_grad_norm": 0.5, **config}
-    return Case(name, {"seed": seed, "time_limit": time_limit, "updates": updates,
-                       "config": settings})
+_update_case = case_builder({"t_max": 5, "hidden_sizes": [16], "value_hidden_sizes": [16],
+                             "optimizer": "rmsprop", "learning_rate": 7e-4, "ent_coef": 0.01,
+                             "max_grad_norm": 0.5}, time_limit=500, updates=4)
+"""``_update_case(name, seed, time_limit=500, updates=4, **config)``."""
 
 
 def _a3c_update_cases() -> list[Case]:

@@ -31,7 +31,26 @@ import torch
 from torch import nn
 
 from rlcourse.algos.ddpg import DDPGConfig, Learner, actor_loss, critic_target, ddpg_update
-from rlcourse.exercises.lesson02 import _close, _first_difference, _flat, _scale_of
+from rlcourse.exercises.harness import (
+    SeededReplay,
+    StepRecorder,
+    all_finite,
+    as_number,
+    check_in_order,
+    close,
+    final_parameters,
+    first_difference,
+    first_slip,
+    flat,
+    is_negated,
+    metrics_differ,
+    require_keys,
+    require_metrics,
+    same_grads,
+    same_metrics,
+    step_count,
+    update_case,
+)
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
 from rlcourse.exercises.spec import Case, Exercise, WrongOutput, compare_tensors, tensor_to_plain
 from rlcourse.networks import DeterministicActor, QCritic
@@ -86,22 +105,6 @@ def _learner(inputs: dict, config: DDPGConfig, lagging: bool = True) -> Learner:
         learner.actor_target.load_state_dict(other.actor.state_dict())
         learner.critic_targets.load_state_dict(other.critics.state_dict())
     return learner
-
-
-def _number(value: Any, what: str) -> float:
-    if isinstance(value, torch.Tensor) and value.numel() == 1:
-        value = value.item()
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise WrongOutput(f"{what} should be a number (a float), got {type(value).__name__}")
-    return float(value)
-
-
-def _params(module: nn.Module) -> list[float]:
-    return _flat(module.parameters())
-
-
-def _grads(parameters: list[torch.nn.Parameter]) -> list[float]:
-    return _flat([p.grad if p.grad is not None else torch.zeros_like(p) for p in parameters])
 
 
 # --- ddpg_target and td3_target(sample, learner, config) -> y --------------------------------
@@ -238,11 +241,13 @@ def _diagnose_target(case: Case, expected: dict, got: dict, slips: list[tuple[di
     if got["shape"] != expected["shape"]:
         return (f"{message}: one target per transition, shape (B,) like sample.rewards (the "
                 "critics return (B,))")
-    for switches, explanation in slips:
-        variant = call(_target_with(**switches), case.inputs)
-        if (not _close(variant["values"], expected["values"], rtol=1e-4)
-                and _close(variant["values"], got["values"], rtol=1e-4)):
-            return f"{message} ({explanation})"
+    explanation = first_slip(slips,
+                             lambda switches: call(_target_with(**switches), case.inputs)["values"],
+                             matches=lambda values: close(values, got["values"], rtol=1e-4),
+                             differs=lambda values: not close(values, expected["values"],
+                                                              rtol=1e-4))
+    if explanation is not None:
+        return f"{message} ({explanation})"
     hint = case.hint or ("y = r + gamma (1 - terminated) min_i Q_wi'(s', a'), a' from the "
                          "target actor (smoothed when config.target_policy_noise > 0)")
     return f"{message}\n  hint:   {hint}"
@@ -259,7 +264,7 @@ def _compare_td3_target(case: Case, expected: dict, got: dict) -> str | None:
             and case.inputs["config"].get("target_policy_noise", 0) > 0):
         # the right formula with other random numbers
         variant = _call_td3_target(_target_with(smoothing=False), case.inputs)
-        if not _close(variant["values"], got["values"], rtol=1e-4):
+        if not close(variant["values"], got["values"], rtol=1e-4):
             message += ("\n  note:   the noise must be the trainer's: draw it once, with "
                         "torch.randn_like(next_actions), and draw nothing else")
     return message
@@ -390,23 +395,24 @@ def _call_actor_step(fn: Callable[..., Any], inputs: dict) -> dict:
     rng = np.random.default_rng(inputs["seed"])
     actor_optimizer = torch.optim.Adam(learner.actor.parameters(), lr=inputs["lr"])
     critic_optimizer = torch.optim.Adam(learner.critics.parameters(), lr=inputs["lr"])
-    actor_params = list(learner.actor.parameters())
-    critics_before = _params(learner.critics)
-    targets_before = _params(learner.actor_target) + _params(learner.critic_targets)
-    seen: list[list[float]] = []
-    actor_optimizer.register_step_pre_hook(lambda *args: seen.append(_grads(actor_params)))
+    critics_before = flat(learner.critics.parameters())
+    targets_before = (flat(learner.actor_target.parameters())
+                      + flat(learner.critic_targets.parameters()))
     steps = []
-    for _ in range(inputs["steps"]):
-        sample = _random_sample(rng, inputs["batch_size"], inputs["obs_dim"], low, high)
-        seen.clear()
-        value = _number(fn(sample, learner, actor_optimizer, critic_optimizer),
-                        "the value actor_step returns (the actor loss)")
-        steps.append({"loss": value, "grads": list(seen), "actor": _params(learner.actor)})
+    with StepRecorder(actor_optimizer, learner.actor.parameters()) as record:
+        for _ in range(inputs["steps"]):
+            sample = _random_sample(rng, inputs["batch_size"], inputs["obs_dim"], low, high)
+            record.clear()
+            value = as_number(fn(sample, learner, actor_optimizer, critic_optimizer),
+                              "the value actor_step returns (the actor loss)")
+            steps.append({"loss": value, "grads": list(record.grads),
+                          "actor": flat(learner.actor.parameters())})
     return {"steps": steps,
-            "critic_moved": not _close(_params(learner.critics), critics_before, rtol=1e-7),
+            "critic_moved": not close(flat(learner.critics.parameters()), critics_before,
+                                      rtol=1e-7),
             "critic_frozen": not all(p.requires_grad for p in learner.critics.parameters()),
-            "targets_moved": not _close(_params(learner.actor_target)
-                                        + _params(learner.critic_targets), targets_before,
+            "targets_moved": not close(flat(learner.actor_target.parameters())
+                                        + flat(learner.critic_targets.parameters()), targets_before,
                                         rtol=1e-7)}
 
 
@@ -445,34 +451,34 @@ def _compare_actor_step(case: Case, expected: dict, got: dict) -> str | None:
     for k, (want, have) in enumerate(zip(expected["steps"], got["steps"], strict=True)):
         where = f"step {k + 1}"
         if len(have["grads"]) != 1:
-            return (f"{where}: actor_optimizer.step() was called {len(have['grads'])} times; "
-                    "take exactly one step")
+            return step_count(where, "actor_optimizer", len(have["grads"]), "take exactly one step")
         grad, want_grad = have["grads"][0], want["grads"][0]
         if not any(grad):
             return (f"{where}: the actor received no gradient: the loss must depend on theta "
                     "through mu_theta(s), -mean Q_w1(s, learner.actor(sample.obs)); the replay "
                     "memory's actions sample.actions, a detached mu(s) or the target actor's "
                     "actions carry none")
-        same = _close(grad, want_grad) and math.isclose(have["loss"], want["loss"],
+        same = close(grad, want_grad) and math.isclose(have["loss"], want["loss"],
                                                         rel_tol=1e-4, abs_tol=1e-5)
-        if same and _close(have["actor"], want["actor"]):
+        if same and close(have["actor"], want["actor"]):
             continue
         message = (f"{where}: the gradient differs from the trainer's "
-                   f"({_first_difference(grad, want_grad, 'grad')})" if not _close(grad, want_grad)
+                   f"({first_difference(grad, want_grad, 'grad')})" if not close(grad, want_grad)
                    else f"{where}: the returned loss should be {want['loss']:.5g} (the actor's "
                         f"loss before its step), you returned {have['loss']:.5g}"
                    if not math.isclose(have["loss"], want["loss"], rel_tol=1e-4, abs_tol=1e-5)
                    else f"{where}: the actor's parameters after the step differ from the "
                         "trainer's: change them only through actor_optimizer.step()")
-        for switches, explanation in ACTOR_SLIPS:
-            if "critic" in switches and case.inputs["config"].get("clipped_double_q") is not True \
-                    and switches["critic"] != "target":
-                continue
-            variant = _call_actor_step(_actor_step_with(**switches), case.inputs)
-            if (not _same_actor_run(variant, expected, k) and _same_actor_run(variant, got, k)):
-                return f"{message} ({explanation})"
-        scale = _scale_of(grad, want_grad)
-        if scale is not None and math.isclose(scale, -1.0, rel_tol=1e-2):
+        two = case.inputs["config"].get("clipped_double_q") is True
+        explanation = first_slip(  # with one critic, only the target critic is a slip
+            ((switches, explanation) for switches, explanation in ACTOR_SLIPS
+             if two or switches.get("critic", "target") == "target"),
+            lambda switches: _call_actor_step(_actor_step_with(**switches), case.inputs),
+            matches=lambda variant, k=k: _same_actor_run(variant, got, k),
+            differs=lambda variant, k=k: not _same_actor_run(variant, expected, k))
+        if explanation is not None:
+            return f"{message} ({explanation})"
+        if is_negated(grad, want_grad):
             return f"{message}: it has the opposite sign"
         return (f"{message}. The loss is -mean_j Q_w1(s_j, mu_theta(s_j)) over the minibatch; "
                 "zero the actor's gradients, backward, one actor_optimizer.step()")
@@ -481,9 +487,7 @@ def _compare_actor_step(case: Case, expected: dict, got: dict) -> str | None:
 
 def _same_actor_run(a: dict, b: dict, upto: int) -> bool:
     for x, y in zip(a["steps"][: upto + 1], b["steps"][: upto + 1], strict=True):
-        if len(x["grads"]) != len(y["grads"]):
-            return False
-        if not all(_close(g, h) for g, h in zip(x["grads"], y["grads"], strict=True)):
+        if not same_grads(x["grads"], y["grads"]):
             return False
         if not math.isclose(x["loss"], y["loss"], rel_tol=1e-4, abs_tol=1e-5):
             return False
@@ -544,13 +548,14 @@ def _call_polyak(fn: Callable[..., Any], inputs: dict) -> dict:
     for _ in range(inputs["calls"]):
         fn(target, online, inputs["tau"])
     graph = any(p.requires_grad or p.grad_fn is not None for p in target.parameters())
-    return {"target": _params(target), "online": _params(online), "graph": graph}
+    return {"target": flat(target.parameters()), "online": flat(online.parameters()),
+            "graph": graph}
 
 
 def _polyak_mistakes(inputs: dict) -> list[tuple[np.ndarray, np.ndarray, str]]:
     """``(target, online, explanation)`` after ``calls`` updates with each slip."""
     target_net, online_net = _polyak_nets(inputs)
-    t0, o0 = np.asarray(_params(target_net)), np.asarray(_params(online_net))
+    t0, o0 = np.asarray(flat(target_net.parameters())), np.asarray(flat(online_net.parameters()))
     tau, calls = float(inputs["tau"]), int(inputs["calls"])
 
     def repeat(rule: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -587,18 +592,18 @@ def _compare_polyak(case: Case, expected: dict, got: dict) -> str | None:
         return ("your update recorded a computation graph in the target network (its "
                 "parameters now require gradients): do the averaging under torch.no_grad()")
     want_t, have_t = expected["target"], got["target"]
-    online_ok = _close(got["online"], expected["online"], rtol=1e-6)
-    if _close(have_t, want_t, rtol=1e-5) and online_ok:
+    online_ok = close(got["online"], expected["online"], rtol=1e-6)
+    if close(have_t, want_t, rtol=1e-5) and online_ok:
         return None
     for target, online, explanation in _polyak_mistakes(case.inputs):
-        if (not (_close(target.tolist(), want_t, rtol=1e-5)
-                 and _close(online.tolist(), expected["online"], rtol=1e-6))
-                and _close(target.tolist(), have_t, rtol=1e-5)
-                and _close(online.tolist(), got["online"], rtol=1e-6)):
+        if (not (close(target.tolist(), want_t, rtol=1e-5)
+                 and close(online.tolist(), expected["online"], rtol=1e-6))
+                and close(target.tolist(), have_t, rtol=1e-5)
+                and close(online.tolist(), got["online"], rtol=1e-6)):
             return (f"the networks after {case.inputs['calls']} update(s) with tau = "
                     f"{case.inputs['tau']} differ from the trainer's: {explanation}")
     before, _ = _polyak_nets(case.inputs)
-    if _close(have_t, _params(before), rtol=1e-7) and case.inputs["tau"] > 0:
+    if close(have_t, flat(before.parameters()), rtol=1e-7) and case.inputs["tau"] > 0:
         return ("target_net did not change: update its parameters in place "
                 "(p_target.mul_(1 - tau).add_(tau * p) or p_target.copy_(...) under "
                 "torch.no_grad()); assigning to a loop variable, or returning new tensors, "
@@ -606,7 +611,7 @@ def _compare_polyak(case: Case, expected: dict, got: dict) -> str | None:
     if not online_ok:
         return "online_net changed: Polyak averaging only writes into target_net"
     return (f"the target's parameters differ from the trainer's "
-            f"({_first_difference(have_t, want_t, 'theta_prime')}): theta' <- tau theta + "
+            f"({first_difference(have_t, want_t, 'theta_prime')}): theta' <- tau theta + "
             "(1 - tau) theta' for every parameter")
 
 
@@ -708,21 +713,12 @@ def _update_with(target: dict | None = None, critic_actions: str = "replay",
     return update
 
 
-class _Memory:
+def _memory(inputs: dict) -> SeededReplay:
     """Made-up transitions (terminated and truncated among them) and a seeded uniform draw of
     minibatches with replacement, as the replay memory's ``sample``."""
-
-    def __init__(self, inputs: dict) -> None:
-        rng = np.random.default_rng(inputs["seed"])
-        low, high = _bounds(inputs)
-        self.all = _random_sample(rng, inputs["memory"], inputs["obs_dim"], low, high)
-        self.rng = np.random.default_rng(inputs["seed"] + 1)
-
-    def sample(self, batch_size: int) -> ReplaySample:
-        index = torch.from_numpy(self.rng.integers(0, len(self.all.rewards), size=batch_size))
-        return ReplaySample(**{name: getattr(self.all, name)[index]
-                               for name in ("obs", "actions", "rewards", "next_obs",
-                                            "terminated", "truncated", "n_steps")})
+    low, high = _bounds(inputs)
+    return SeededReplay(_random_sample(np.random.default_rng(inputs["seed"]), inputs["memory"],
+                                       inputs["obs_dim"], low, high), inputs["seed"] + 1)
 
 
 @torch_threads(1)  # tiny networks: as in ``train``, one thread is fastest
@@ -739,38 +735,32 @@ def _call_ddpg_update(fn: Callable[..., Any], inputs: dict) -> dict:
                                        lr=config.actor_learning_rate)
     critic_optimizer = torch.optim.Adam(learner.critics.parameters(),
                                         lr=config.critic_learning_rate)
-    actor_params, critic_params = list(learner.actor.parameters()), list(
-        learner.critics.parameters())
-    seen: dict[str, list] = {"actor": [], "critic": []}
-    actor_optimizer.register_step_pre_hook(lambda *a: seen["actor"].append(_grads(actor_params)))
-    critic_optimizer.register_step_pre_hook(
-        lambda *a: seen["critic"].append(_grads(critic_params)))
-    memory = _Memory(inputs)
+    memory = _memory(inputs)
     torch.manual_seed(inputs["seed"] + TARGET_SEED_OFFSET)  # the smoothing noise's stream
     updates = []
-    for k in range(inputs["updates"]):
-        sample = memory.sample(config.batch_size)
-        update_actor = (k + 1) % config.policy_delay == 0
-        seen["actor"], seen["critic"] = [], []
-        metrics = fn(sample, learner, actor_optimizer, critic_optimizer, config, update_actor)
-        if not isinstance(metrics, dict):
-            raise WrongOutput(f"ddpg_update should return a dict of metrics (the trainer logs "
-                              f"it), got {type(metrics).__name__}")
-        keys = [*UPDATE_METRICS, *(["actor_loss"] if update_actor else [])]
-        missing = [key for key in keys if key not in metrics]
-        if missing:
-            raise WrongOutput(f"the metrics should hold {', '.join(map(repr, keys))}"
-                              f"{' (the actor moved)' if update_actor else ''}; yours lack "
-                              f"{missing[0]!r}")
-        if not all(bool(torch.isfinite(p).all()) for p in learner.parameters()):
-            raise WrongOutput(f"after update {k + 1} the parameters hold NaN or inf")
-        updates.append({"update_actor": update_actor,
-                        "critic_grads": seen["critic"], "actor_grads": seen["actor"],
-                        "metrics": {key: _number(metrics[key], f"metrics[{key!r}]")
-                                    for key in keys}})
-    return {"updates": updates, "actor": _params(learner.actor),
-            "critics": _params(learner.critics), "actor_target": _params(learner.actor_target),
-            "critic_targets": _params(learner.critic_targets)}
+    with StepRecorder(actor_optimizer, learner.actor.parameters()) as actor_steps, \
+            StepRecorder(critic_optimizer, learner.critics.parameters()) as critic_steps:
+        for k in range(inputs["updates"]):
+            sample = memory.sample(config.batch_size)
+            update_actor = (k + 1) % config.policy_delay == 0
+            actor_steps.clear()
+            critic_steps.clear()
+            metrics = require_metrics(fn(sample, learner, actor_optimizer, critic_optimizer,
+                                         config, update_actor), "ddpg_update")
+            keys = [*UPDATE_METRICS, *(["actor_loss"] if update_actor else [])]
+            require_keys(metrics, keys, f"{', '.join(map(repr, keys))}"
+                                        f"{' (the actor moved)' if update_actor else ''}")
+            if not all_finite(learner.parameters()):
+                raise WrongOutput(f"after update {k + 1} the parameters hold NaN or inf")
+            updates.append({"update_actor": update_actor,
+                            "critic_grads": list(critic_steps.grads),
+                            "actor_grads": list(actor_steps.grads),
+                            "metrics": {key: as_number(metrics[key], f"metrics[{key!r}]")
+                                        for key in keys}})
+    return {"updates": updates, "actor": flat(learner.actor.parameters()),
+            "critics": flat(learner.critics.parameters()),
+            "actor_target": flat(learner.actor_target.parameters()),
+            "critic_targets": flat(learner.critic_targets.parameters())}
 
 
 def _update_variants(inputs: dict) -> list[tuple[Callable[..., Any], str]]:
@@ -861,12 +851,10 @@ def _update_variants(inputs: dict) -> list[tuple[Callable[..., Any], str]]:
 
 def _same_update(a: dict, b: dict, upto: int, metrics: bool = True) -> bool:
     for x, y in zip(a["updates"][: upto + 1], b["updates"][: upto + 1], strict=True):
-        for key in ("critic_grads", "actor_grads"):
-            if len(x[key]) != len(y[key]) or not all(
-                    _close(g, h) for g, h in zip(x[key], y[key], strict=True)):
-                return False
-        if metrics and not all(math.isclose(x["metrics"][k], y["metrics"][k], rel_tol=1e-4,
-                                            abs_tol=1e-5) for k in UPDATE_METRICS):
+        if not (same_grads(x["critic_grads"], y["critic_grads"])
+                and same_grads(x["actor_grads"], y["actor_grads"])):
+            return False
+        if metrics and not same_metrics(x["metrics"], y["metrics"], UPDATE_METRICS, 1e-4, 1e-5):
             return False
     return True
 
@@ -874,26 +862,36 @@ def _same_update(a: dict, b: dict, upto: int, metrics: bool = True) -> bool:
 NETWORKS = {"actor": "the actor", "critics": "the critic(s)",
             "actor_target": "the target actor", "critic_targets": "the target critic(s)"}
 
+METRIC_MEANINGS = (
+    ("critic_loss", "the sum over the critics of mean((Q_wi(s_j, a_j) - y_j)^2)"),
+    ("q", "the mean of Q_w1(s_j, a_j) over the minibatch, before the critic's step"),
+    ("actor_loss", "the actor's loss -mean Q_w1(s, mu_theta(s)) before its step"),
+)
+
 
 def _diagnose_update(case: Case, expected: dict, got: dict, index: int, detail: str,
                      final: bool = False) -> str:
     """The explanation of the first slip that reproduces the student's run up to update
     ``index`` (and, with ``final``, the final parameters) where the trainer's run differs."""
-    for update, explanation in _update_variants(case.inputs):
-        variant = _call_ddpg_update(update, case.inputs)
+    def differs(variant: dict) -> bool:
         if final:
-            differs = any(not _close(variant[n], expected[n]) for n in NETWORKS)
-            matches = _same_update(variant, got, index) and all(
-                _close(variant[n], got[n]) for n in NETWORKS)
-        else:
-            differs = not _same_update(variant, expected, index)
-            matches = _same_update(variant, got, index)
-        if differs and matches:
-            return f"{detail} ({explanation})"
-    return (f"{detail}. Check, in order: y under torch.no_grad() (exercise 3); the sum over "
-            "the critics of mean((Q_wi(s, a) - y)^2) at the minibatch's actions; zero_grad, "
-            "backward, critic step; then, only if update_actor, the actor's step (exercise 2) "
-            "and the Polyak averaging of both kinds of target network (exercise 4)")
+            return any(not close(variant[n], expected[n]) for n in NETWORKS)
+        return not _same_update(variant, expected, index)
+
+    def matches(variant: dict) -> bool:
+        return _same_update(variant, got, index) and (
+            not final or all(close(variant[n], got[n]) for n in NETWORKS))
+
+    explanation = first_slip(_update_variants(case.inputs),
+                             lambda update: _call_ddpg_update(update, case.inputs),
+                             matches=matches, differs=differs)
+    if explanation is not None:
+        return f"{detail} ({explanation})"
+    return check_in_order(detail, "y under torch.no_grad() (exercise 3); the sum over the "
+                                  "critics of mean((Q_wi(s, a) - y)^2) at the minibatch's "
+                                  "actions; zero_grad, backward, critic step; then, only if "
+                                  "update_actor, the actor's step (exercise 2) and the Polyak "
+                                  "averaging of both kinds of target network (exercise 4)")
 
 
 def _compare_ddpg_update(case: Case, expected: dict, got: dict) -> str | None:
@@ -901,47 +899,41 @@ def _compare_ddpg_update(case: Case, expected: dict, got: dict) -> str | None:
                                              strict=True)):
         where = f"update {index + 1} (update_actor {want['update_actor']})"
         if len(have["critic_grads"]) != 1:
-            return (f"{where}: critic_optimizer.step() was called {len(have['critic_grads'])} "
-                    "times; every update takes exactly one critic step")
+            return step_count(where, "critic_optimizer", len(have["critic_grads"]),
+                              "every update takes exactly one critic step")
         if len(have["actor_grads"]) != len(want["actor_grads"]):
             if want["update_actor"]:
-                return (f"{where}: actor_optimizer.step() was called "
-                        f"{len(have['actor_grads'])} times; when update_actor is True take "
-                        "exactly one actor step")
+                return step_count(where, "actor_optimizer", len(have["actor_grads"]),
+                                  "when update_actor is True take exactly one actor step")
             return (f"{where}: the actor stepped although update_actor is False: with "
                     "policy_delay = d the trainer asks for the actor's step (and the Polyak "
                     "averaging) only on every d-th update")
         if not _same_update(expected, got, index, metrics=False):
-            which = ("the critic's" if not all(_close(g, h) for g, h in zip(
-                want["critic_grads"], have["critic_grads"], strict=True)) else "the actor's")
+            which = ("the critic's" if not same_grads(want["critic_grads"], have["critic_grads"])
+                     else "the actor's")
             return _diagnose_update(case, expected, got, index,
                                     f"{where}: {which} gradient differs from the trainer's")
-        for key, what in (("critic_loss", "the sum over the critics of mean((Q_wi(s_j, a_j) "
-                                          "- y_j)^2)"),
-                          ("q", "the mean of Q_w1(s_j, a_j) over the minibatch, before the "
-                                "critic's step"),
-                          ("actor_loss", "the actor's loss -mean Q_w1(s, mu_theta(s)) before "
-                                         "its step")):
-            if key in want["metrics"] and not math.isclose(
-                    want["metrics"][key], have["metrics"][key], rel_tol=1e-4, abs_tol=1e-5):
-                return (f"{where}: metrics[{key!r}] should be {want['metrics'][key]:.5g}, you "
-                        f"returned {have['metrics'][key]:.5g}: it is {what}")
-    for name, what in NETWORKS.items():
-        if not _close(got[name], expected[name]):
-            return _diagnose_update(case, expected, got, len(expected["updates"]) - 1,
-                                    f"the final parameters of {what} differ from the trainer's "
-                                    f"({_first_difference(got[name], expected[name], name)})",
-                                    final=True)
-    return None
+        message = metrics_differ(want["metrics"], have["metrics"], METRIC_MEANINGS,
+                                 rtol=1e-4, atol=1e-5, digits=5)
+        if message is not None:
+            return f"{where}: {message}"
+    return final_parameters(
+        expected, got, [(name, name) for name in NETWORKS],
+        lambda name, difference: _diagnose_update(
+            case, expected, got, len(expected["updates"]) - 1,
+            f"the final parameters of {NETWORKS[name]} differ from the trainer's ({difference})",
+            final=True))
+
+
+UPDATE_DEFAULTS = {"batch_size": 16, "gamma": 0.99, "tau": 0.05, "actor_learning_rate": 1e-2,
+                   "critic_learning_rate": 1e-2}
 
 
 def _update_case(name: str, seed: int, updates: int = 4, memory: int = 40,
                  low: list | None = None, high: list | None = None, obs_dim: int = 3,
                  **config: Any) -> Case:
-    settings = {"batch_size": 16, "gamma": 0.99, "tau": 0.05, "actor_learning_rate": 1e-2,
-                "critic_learning_rate": 1e-2, **config}
-    return Case(name, {"seed": seed, "updates": updates, "memory": memory, "obs_dim": obs_dim,
-                       "low": low or [-2.0], "high": high or [2.0], "config": settings})
+    return update_case(name, UPDATE_DEFAULTS, config, seed=seed, updates=updates,
+                       memory=memory, obs_dim=obs_dim, low=low or [-2.0], high=high or [2.0])
 
 
 TD3_SWITCHES = {"clipped_double_q": True, "policy_delay": 2, "target_policy_noise": 0.2,

@@ -16,7 +16,6 @@ a time, and the slip that reproduces the student's gradients is the diagnosis.
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -25,16 +24,31 @@ import torch
 from torch import nn
 
 from rlcourse.advantages import generalized_advantages
-from rlcourse.algos.a2c import Rollout, collect_rollout
+from rlcourse.algos.a2c import Rollout
 from rlcourse.algos.ppo import PPOConfig, clipped_surrogate_loss, clipped_value_loss, ppo_update
-from rlcourse.envs.vector import make_vector_env
-from rlcourse.exercises.lesson02 import _close, _first_difference, _flat, _scale_of
+from rlcourse.exercises.harness import (
+    StepRecorder,
+    actor_critic_updates,
+    all_finite,
+    as_number,
+    case_builder,
+    close,
+    compare_run,
+    diagnose_gradient,
+    first_slip,
+    gradient_difference,
+    metrics_differ,
+    opposite_sign,
+    require_keys,
+    same_grads,
+    same_metrics,
+    step_count,
+)
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
 from rlcourse.exercises.spec import Case, Exercise, WrongOutput, compare_scalars, tensor_to_plain
-from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
-from rlcourse.seeding import seed_everything
+from rlcourse.networks import ActorCritic
 from rlcourse.threads import torch_threads
-from rlcourse.training import VectorStepper, explained_variance
+from rlcourse.training import explained_variance
 
 LESSON = "08_ppo"
 
@@ -59,14 +73,8 @@ def _scalar_loss(loss: Any, what: str, batch: str) -> torch.Tensor:
 
 
 def _compare_gradient(expected: dict, got: dict, what: str) -> str | None:
-    want = np.asarray(expected["values"], dtype=float).reshape(-1)
-    have = np.asarray(got["values"], dtype=float).reshape(-1)
-    if want.shape != have.shape or not np.allclose(want, have, rtol=1e-4, atol=1e-6):
-        return (f"{what} differs from the reference "
-                f"({_first_difference(have.tolist(), want.tolist(), what)}): the loss has the "
-                "right value but not the right dependence on the inputs; build it from the "
-                "tensors you are given, and let the clip decide where the gradient is zero")
-    return None
+    return gradient_difference(expected, got, what, 1e-6, "build it from the tensors you are "
+                               "given, and let the clip decide where the gradient is zero")
 
 
 def _first_matching(value: float, expected: float,
@@ -478,16 +486,6 @@ def _update_with(shuffle: str = "each epoch", use_valid: bool = True,
     return update
 
 
-def _number(metrics: dict, key: str) -> float:
-    value = metrics.get(key)
-    if isinstance(value, torch.Tensor) and value.numel() == 1:
-        value = value.item()
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise WrongOutput(f"metrics[{key!r}] should be a number (a float), got "
-                          f"{type(value).__name__}")
-    return float(value)
-
-
 @torch_threads(1)  # tiny networks: as in ``train``, one thread is fastest (and never waits)
 def _call_ppo_update(fn: Callable[..., Any], inputs: dict) -> dict:
     """Run ``fn`` for a few updates from a fixed seed, as the trainer would; plain results.
@@ -496,53 +494,24 @@ def _call_ppo_update(fn: Callable[..., Any], inputs: dict) -> dict:
     ``rlcourse.algos.ppo.train`` builds them; the gradient of every optimiser step, the
     metrics and the final parameters come back as numbers.
     """
+    def describe(index: int, rollout: Rollout, metrics: dict, record: StepRecorder,
+                 model: ActorCritic) -> dict:
+        require_keys(metrics, METRICS, f"{' and '.join(map(repr, METRICS))} (the trainer logs "
+                                       "them)")
+        if not all_finite(model.parameters()):
+            raise WrongOutput(_not_finite(index + 1, rollout, config))
+        return {"grads": record.grads,
+                "metrics": {key: as_number(metrics.get(key), f"metrics[{key!r}]")
+                            for key in METRICS},
+                "transitions": int(rollout.valid.sum()),
+                "truncated": int(rollout.truncated.sum()),
+                "terminated": int(rollout.terminated.sum())}
+
     config = PPOConfig(env_id=UPDATE_ENV, **inputs["config"])
-    seed_everything(inputs["seed"])
-    envs = make_vector_env(UPDATE_ENV, config.num_envs,
-                           {"max_episode_steps": inputs["time_limit"]})
-    stepper = VectorStepper(envs, inputs["seed"], obs_dtype=np.float32)
-    try:
-        spec = ActorCriticSpec(policy_spec_for(envs.single_observation_space,
-                                               envs.single_action_space, config.hidden_sizes,
-                                               config.activation),
-                               config.shared_trunk, list(config.value_hidden_sizes))
-        model = ActorCritic(spec)
-        optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, eps=1e-5)
-        parameters = list(model.parameters())
-        updates = []
-        for _ in range(inputs["updates"]):
-            rollout = collect_rollout(stepper, model, config.n_steps, envs.single_action_space)
-            grads: list[list[float]] = []
-
-            def hook(opt: Any, args: Any, kwargs: Any, grads: list = grads) -> None:
-                grads.append(_flat([p.grad if p.grad is not None else torch.zeros_like(p)
-                                    for p in parameters]))
-
-            handle = optimizer.register_step_pre_hook(hook)
-            try:
-                with warnings.catch_warnings():
-                    # The explained variance of a tiny rollout may be NaN (and torch warns).
-                    warnings.simplefilter("ignore", UserWarning)
-                    metrics = fn(model, optimizer, rollout, config)
-            finally:
-                handle.remove()
-            if not isinstance(metrics, dict):
-                raise WrongOutput(f"ppo_update should return a dict of metrics (the trainer "
-                                  f"logs it), got {type(metrics).__name__}")
-            missing = [key for key in METRICS if key not in metrics]
-            if missing:
-                raise WrongOutput(f"the metrics should hold {' and '.join(map(repr, METRICS))} "
-                                  f"(the trainer logs them); yours lack {missing[0]!r}")
-            if not all(bool(torch.isfinite(p).all()) for p in parameters):
-                raise WrongOutput(_not_finite(len(updates) + 1, rollout, config))
-            updates.append({"grads": grads,
-                            "metrics": {key: _number(metrics, key) for key in METRICS},
-                            "transitions": int(rollout.valid.sum()),
-                            "truncated": int(rollout.truncated.sum()),
-                            "terminated": int(rollout.terminated.sum())})
-    finally:
-        stepper.close()
-    return {"updates": updates, "parameters": _flat(model.parameters())}
+    return actor_critic_updates(
+        fn, inputs, config, UPDATE_ENV,
+        lambda model: torch.optim.Adam(model.parameters(), lr=config.learning_rate, eps=1e-5),
+        "ppo_update", describe)
 
 
 def _not_finite(update: int, rollout: Rollout, config: PPOConfig) -> str:
@@ -617,41 +586,36 @@ def _same_run(a: dict, b: dict, upto: int, metrics: bool) -> bool:
     """Whether two records agree on update ``upto`` (step count and every gradient, and the
     metrics when asked) after agreeing on the parameters it started from."""
     x, y = a["updates"][upto], b["updates"][upto]
-    if len(x["grads"]) != len(y["grads"]):
-        return False
-    if not all(_close(g, h) for g, h in zip(x["grads"], y["grads"], strict=True)):
-        return False
-    return not metrics or all(math.isclose(x["metrics"][k], y["metrics"][k], rel_tol=1e-3,
-                                           abs_tol=1e-6) for k in METRICS)
+    return same_grads(x["grads"], y["grads"]) and (
+        not metrics or same_metrics(x["metrics"], y["metrics"], METRICS, 1e-3, 1e-6))
+
+
+METRIC_MEANINGS = (
+    ("approx_kl", "the mean over the last epoch's minibatches of mean((rho - 1) - log rho), "
+                  "from each minibatch's log-probabilities before its step"),
+    ("clip_fraction", "the mean over the last epoch's minibatches of the share of |rho - 1| > "
+                      "clip_range"),
+)
 
 
 def _metric_message(want: dict, have: dict) -> str | None:
-    for key, what in (("approx_kl", "the mean over the last epoch's minibatches of "
-                                    "mean((rho - 1) - log rho), from each minibatch's "
-                                    "log-probabilities before its step"),
-                      ("clip_fraction", "the mean over the last epoch's minibatches of the "
-                                        "share of |rho - 1| > clip_range")):
-        if not math.isclose(want[key], have[key], rel_tol=1e-3, abs_tol=1e-6):
-            return (f"metrics[{key!r}] should be {want[key]:.4g}, you returned "
-                    f"{have[key]:.4g}: it is {what}")
-    return None
+    return metrics_differ(want, have, METRIC_MEANINGS, rtol=1e-3, atol=1e-6, digits=4)
 
 
 def _diagnose_update(case: Case, expected: dict, got: dict, index: int) -> str:
     want, have = expected["updates"][index], got["updates"][index]
     where = f"update {index + 1}"
-    grads_agree = len(want["grads"]) == len(have["grads"]) and all(
-        _close(g, h) for g, h in zip(want["grads"], have["grads"], strict=True))
+    grads_agree = same_grads(want["grads"], have["grads"])
     # A slip reproduces the student's whole run (the rollouts follow the parameters), so a
     # variant's record at this update is the student's exactly when it is the same slip.
-    for update, explanation in _update_variants(case.inputs):
-        try:
-            variant = _call_ppo_update(update, {**case.inputs, "updates": index + 1})
-        except WrongOutput:  # this slip makes NaNs on this case: the student's did not
-            continue
-        if (not _same_run(variant, expected, index, metrics=True)
-                and _same_run(variant, got, index, metrics=grads_agree)):
-            return f"{where}: {explanation}"
+    explanation = first_slip(
+        _update_variants(case.inputs),
+        lambda update: _call_ppo_update(update, {**case.inputs, "updates": index + 1}),
+        matches=lambda variant: _same_run(variant, got, index, metrics=grads_agree),
+        differs=lambda variant: not _same_run(variant, expected, index, metrics=True),
+        skip=(WrongOutput,))  # a slip that makes NaNs on this case is not the student's
+    if explanation is not None:
+        return f"{where}: {explanation}"
     if grads_agree:
         message = _metric_message(want["metrics"], have["metrics"])
         if message is not None:
@@ -664,42 +628,35 @@ def _diagnose_update(case: Case, expected: dict, got: dict, index: int) -> str:
             return f"{where}: {message}"
     if len(have["grads"]) != len(want["grads"]):
         n, m = case.inputs["config"]["n_epochs"], want["transitions"]
-        return (f"{where}: optimizer.step() was called {len(have['grads'])} times; the "
-                f"trainer's update steps {len(want['grads'])} times, once per minibatch: "
-                f"{n} epoch(s) over the M = {m} valid transitions in minibatches of "
-                f"config.batch_size, a last one of fewer than 2 skipped")
+        return step_count(where, "optimizer", len(have["grads"]),
+                          f"the trainer's update steps {len(want['grads'])} times, once per "
+                          f"minibatch: {n} epoch(s) over the M = {m} valid transitions in "
+                          "minibatches of config.batch_size, a last one of fewer than 2 skipped")
     step = next(k for k, (g, h) in enumerate(zip(want["grads"], have["grads"], strict=True))
-                if not _close(h, g))
-    at = f"{where}, optimiser step {step + 1}: the gradient differs from the trainer's"
-    scale = _scale_of(have["grads"][step], want["grads"][step])
-    if scale is not None and math.isclose(scale, -1.0, rel_tol=1e-2):
-        return (f"{at}: it has the opposite sign (the loss is minus the clipped objective, "
-                "plus c_v times the value loss, minus c_H times the entropy)")
-    return (f"{at} ({_first_difference(have['grads'][step], want['grads'][step], 'grad')}). "
-            "Check, in order: pi_old's log-probabilities and V_old of the rollout under "
-            "torch.no_grad(), GAE with valid, R = A + V_old, only the valid rows, a new "
-            "torch.randperm(M) each epoch, standardised minibatch advantages, your two "
-            "losses, zero_grad, clipping, step")
+                if not close(h, g))
+    return diagnose_gradient(
+        f"{where}, optimiser step {step + 1}: the gradient differs from the trainer's",
+        have["grads"][step], want["grads"][step],
+        "pi_old's log-probabilities and V_old of the rollout under torch.no_grad(), GAE with "
+        "valid, R = A + V_old, only the valid rows, a new torch.randperm(M) each epoch, "
+        "standardised minibatch advantages, your two losses, zero_grad, clipping, step",
+        scale_rule=opposite_sign("the loss is minus the clipped objective, plus c_v times the "
+                                 "value loss, minus c_H times the entropy"))
 
 
 def _compare_ppo_update(case: Case, expected: dict, got: dict) -> str | None:
-    for index in range(len(expected["updates"])):
-        if not _same_run(expected, got, index, metrics=True):
-            return _diagnose_update(case, expected, got, index)
-    if not _close(got["parameters"], expected["parameters"]):
-        return ("the final parameters differ from the trainer's "
-                f"({_first_difference(got['parameters'], expected['parameters'], 'theta')}): "
-                "change them only through the optimiser's steps")
-    return None
+    return compare_run(
+        expected, got,
+        lambda index, want, have: None if _same_run(expected, got, index, metrics=True)
+        else _diagnose_update(case, expected, got, index),
+        "the final parameters differ from the trainer's ({difference}): change them only "
+        "through the optimiser's steps")
 
 
-def _update_case(name: str, seed: int, time_limit: int = 500, updates: int = 3,
-                 **config: Any) -> Case:
-    settings = {"num_envs": 4, "n_steps": 16, "n_epochs": 3, "batch_size": 16,
-                "hidden_sizes": [16], "value_hidden_sizes": [16], "gamma": 0.99,
-                "gae_lambda": 0.95, "learning_rate": 1e-2, **config}
-    return Case(name, {"seed": seed, "time_limit": time_limit, "updates": updates,
-                       "config": settings})
+_update_case = case_builder({"num_envs": 4, "n_steps": 16, "n_epochs": 3, "batch_size": 16,
+                             "hidden_sizes": [16], "value_hidden_sizes": [16], "gamma": 0.99,
+                             "gae_lambda": 0.95, "learning_rate": 1e-2}, time_limit=500, updates=3)
+"""``_update_case(name, seed, time_limit=500, updates=3, **config)``."""
 
 
 def _ppo_update_cases() -> list[Case]:
