@@ -186,8 +186,11 @@ def _compare_reparameterized_sample(case: Case, expected: dict, got: dict) -> st
             if got[key] is None:
                 return (f"no gradient reaches {name}: build x from mu and log_std with torch "
                         "operations (no .detach(), .item() or torch.tensor(...) on them)")
-            message = compare_tensors(expected[key], got[key],
-                                      label=lambda i, name=name: f"d sum(x^2) / d {name}[{i}]")
+
+            def grad_label(i: int, name: str = name) -> str:
+                return f"d sum(x^2) / d {name}[{i}]"
+
+            message = compare_tensors(expected[key], got[key], label=grad_label)
             if message is not None:
                 break
     if message is None or got["x"]["shape"] != expected["x"]["shape"]:
@@ -337,9 +340,11 @@ _GAUSSIAN_OUTPUTS = (("log_prob", lambda i: f"log_prob of sample {i}"),
 def _compare_diagonal_gaussian_score(case: Case, expected: dict, got: dict) -> str | None:
     if "ascent" in case.inputs:
         for key in ("mu", "log_std"):
-            message = compare_tensors(expected[key], got[key],
-                                      label=lambda i, key=key: f"{key}[{i}] after "
-                                      f"{case.inputs['ascent']['steps']} steps")
+
+            def ascent_label(i: int, key: str = key) -> str:
+                return f"{key}[{i}] after {case.inputs['ascent']['steps']} steps"
+
+            message = compare_tensors(expected[key], got[key], label=ascent_label)
             if message is not None:
                 return (f"{message} (the ascent uses only your score_mu and score_log_std: "
                         "check them on the single-sample cases first)")

@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 import torch
@@ -130,11 +130,20 @@ def _rollout_case(name: str, rewards: list, values: list, terminated: list, trun
                        "truncated": truncated, "gamma": gamma, **extra}, hint)
 
 
+class _Rollout(TypedDict):
+    """The four arrays of a rollout case, to unpack into ``_rollout_case``."""
+
+    rewards: list
+    values: list
+    terminated: list
+    truncated: list
+
+
 F, T_ = False, True
-BOTH = dict(rewards=[[1.0, 0.5], [1.0, -1.0], [2.0, 1.0], [0.0, 1.0]],
-            values=[[1.0, 2.0], [3.0, 1.0], [4.0, 0.5], [2.0, 2.0], [5.0, -1.0]],
-            terminated=[[F, F], [F, T_], [F, F], [T_, F]],
-            truncated=[[F, F], [T_, F], [F, F], [F, F]])
+BOTH: _Rollout = dict(rewards=[[1.0, 0.5], [1.0, -1.0], [2.0, 1.0], [0.0, 1.0]],
+                      values=[[1.0, 2.0], [3.0, 1.0], [4.0, 0.5], [2.0, 2.0], [5.0, -1.0]],
+                      terminated=[[F, F], [F, T_], [F, F], [T_, F]],
+                      truncated=[[F, F], [T_, F], [F, F], [F, F]])
 
 
 def _td_errors_cases() -> list[Case]:
@@ -246,8 +255,8 @@ def _compare_gae(case: Case, expected: dict, got: dict) -> str | None:
 
 
 def _gae_cases() -> list[Case]:
-    plain = dict(rewards=[[1.0], [0.0], [2.0]], values=[[0.5], [1.0], [1.5], [2.0]],
-                 terminated=[[F], [F], [F]], truncated=[[F], [F], [F]])
+    plain: _Rollout = dict(rewards=[[1.0], [0.0], [2.0]], values=[[0.5], [1.0], [1.5], [2.0]],
+                           terminated=[[F], [F], [F]], truncated=[[F], [F], [F]])
     return [
         _rollout_case(**plain, name="no episode end, lambda = 0.95", gamma=0.9,
                       gae_lambda=0.95),
@@ -405,10 +414,12 @@ def _loss_random(rng: np.random.Generator) -> list[Case]:
     cases = []
     for k in range(5):
         m, a = int(rng.integers(1, 20)), int(rng.integers(2, 5))
+        logits = np.round(rng.normal(size=(m, a)), 3).tolist()
+        actions = rng.integers(0, a, size=m).tolist()
+        advantages, values, returns = (np.round(rng.normal(scale=2.0, size=m), 3).tolist()
+                                       for _ in range(3))
         cases.append(_loss_case(
-            f"random batch {k + 1}", np.round(rng.normal(size=(m, a)), 3).tolist(),
-            rng.integers(0, a, size=m).tolist(),
-            *(np.round(rng.normal(scale=2.0, size=m), 3).tolist() for _ in range(3)),
+            f"random batch {k + 1}", logits, actions, advantages, values, returns,
             float(rng.choice([0.25, 0.5, 1.0])), float(rng.choice([0.0, 0.01, 0.1]))))
     return cases
 

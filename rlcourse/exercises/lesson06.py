@@ -84,14 +84,15 @@ def _worker_steps(optimizer: torch.optim.Optimizer, parameters: list[nn.Paramete
         report.send(f"{type(error).__name__}: {error}"[:300])
 
 
-def _state_summary(optimizer: torch.optim.Optimizer, parameters: list[nn.Parameter]) -> list:
+def _state_summary(optimizer: torch.optim.Optimizer,
+                   parameters: list[nn.Parameter]) -> list[dict[str, dict[str, object]] | None]:
     """Per parameter: ``None`` without state, else each entry's kind, shape, dtype, sharing."""
-    summary = []
+    summary: list[dict[str, dict[str, object]] | None] = []
     for parameter in parameters:
         if parameter not in optimizer.state or not optimizer.state[parameter]:
             summary.append(None)
             continue
-        entries = {}
+        entries: dict[str, dict[str, object]] = {}
         for key, value in optimizer.state[parameter].items():
             if isinstance(value, torch.Tensor):
                 entries[str(key)] = {"kind": "tensor", "shape": list(value.shape),
@@ -354,7 +355,7 @@ def _with_config(**changes: Any) -> Callable[..., Any]:
 
 def _without_zero_grad(local_model: Any, global_model: Any, optimizer: Any, rollout: Rollout,
                        config: A3CConfig) -> Any:
-    local_model.zero_grad = lambda *args, **kwargs: None  # type: ignore[method-assign]
+    local_model.zero_grad = lambda *args, **kwargs: None
     try:
         return a3c_update(local_model, global_model, optimizer, rollout, config)
     finally:

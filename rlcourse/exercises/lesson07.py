@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypedDict, cast
 
 import numpy as np
 import torch
@@ -147,7 +147,8 @@ def _target_with(bootstrap: str = "terminated", discount: bool = True, actor: st
         stop = {"terminated": sample.terminated,
                 "either": torch.maximum(sample.terminated, sample.truncated),
                 "never": torch.zeros_like(sample.terminated)}.get(bootstrap)
-        factor = sample.terminated if bootstrap == "inverted" else 1.0 - stop
+        factor = (sample.terminated if bootstrap == "inverted"
+                  else 1.0 - cast(torch.Tensor, stop))
         gamma = config.gamma if discount else 1.0
         return sample.rewards + gamma * factor * next_q
 
@@ -303,8 +304,23 @@ def _ddpg_target_random(rng: np.random.Generator) -> list[Case]:
     return cases
 
 
+class _TD3Target(TypedDict):
+    """TD3's target switches, to unpack into a case's config."""
+
+    clipped_double_q: bool
+    target_policy_noise: float
+    target_noise_clip: float
+
+
+class _TD3Switches(_TD3Target):
+    """TD3's switches of the whole update: the target's and the policy delay."""
+
+    policy_delay: int
+
+
 def _td3_target_cases() -> list[Case]:
-    td3 = {"clipped_double_q": True, "target_policy_noise": 0.2, "target_noise_clip": 0.5}
+    td3: _TD3Target = {"clipped_double_q": True, "target_policy_noise": 0.2,
+                       "target_noise_clip": 0.5}
     return [
         _target_case("TD3: two critics, smoothing 0.2 clipped at 0.5", 0, **td3,
                      hint="a' = clip(mu'(s') + clip(eps, -c h, c h), low, high), "
@@ -470,12 +486,18 @@ def _compare_actor_step(case: Case, expected: dict, got: dict) -> str | None:
                    else f"{where}: the actor's parameters after the step differ from the "
                         "trainer's: change them only through actor_optimizer.step()")
         two = case.inputs["config"].get("clipped_double_q") is True
+
+        def matches(variant: dict, k: int = k) -> bool:
+            return _same_actor_run(variant, got, k)
+
+        def differs(variant: dict, k: int = k) -> bool:
+            return not _same_actor_run(variant, expected, k)
+
         explanation = first_slip(  # with one critic, only the target critic is a slip
             ((switches, explanation) for switches, explanation in ACTOR_SLIPS
              if two or switches.get("critic", "target") == "target"),
             lambda switches: _call_actor_step(_actor_step_with(**switches), case.inputs),
-            matches=lambda variant, k=k: _same_actor_run(variant, got, k),
-            differs=lambda variant, k=k: not _same_actor_run(variant, expected, k))
+            matches=matches, differs=differs)
         if explanation is not None:
             return f"{message} ({explanation})"
         if is_negated(grad, want_grad):
@@ -681,7 +703,7 @@ def _update_with(target: dict | None = None, critic_actions: str = "replay",
         error = {"sum": nn.functional.mse_loss, "mean": nn.functional.mse_loss,
                  "huber": nn.functional.smooth_l1_loss,
                  "half": lambda q, y: 0.5 * nn.functional.mse_loss(q, y)}[critic_loss]
-        loss = sum(error(q, targets) for q in q_values)
+        loss = cast(torch.Tensor, sum(error(q, targets) for q in q_values))  # >= 1 critic
         if critic_loss == "mean":
             loss = loss / len(q_values)
         if order == "joint" and move_actor:
@@ -815,7 +837,7 @@ def _update_variants(inputs: dict) -> list[tuple[Callable[..., Any], str]]:
                                 "minibatch, computed before the critic's step"),
     ]
     if two:
-        variants = [
+        variants[:0] = [
             ({"target": {"combine": "max"}}, "the target took the larger target critic: "
                                              "clipped double-Q takes the smaller"),
             ({"target": {"combine": "first"}}, "the target used only the first target critic: "
@@ -826,7 +848,7 @@ def _update_variants(inputs: dict) -> list[tuple[Callable[..., Any], str]]:
                                       "halved): add them, mse(Q_w1, y) + mse(Q_w2, y)"),
             ({"actor": {"critic": "min"}}, "the actor climbed min(Q_w1, Q_w2): it follows the "
                                            "first critic alone"),
-        ] + variants
+        ]
     if smoothing:
         variants += [
             ({"target": {"smoothing": False}},
@@ -936,8 +958,8 @@ def _update_case(name: str, seed: int, updates: int = 4, memory: int = 40,
                        memory=memory, obs_dim=obs_dim, low=low or [-2.0], high=high or [2.0])
 
 
-TD3_SWITCHES = {"clipped_double_q": True, "policy_delay": 2, "target_policy_noise": 0.2,
-                "target_noise_clip": 0.5}
+TD3_SWITCHES: _TD3Switches = {"clipped_double_q": True, "policy_delay": 2,
+                              "target_policy_noise": 0.2, "target_noise_clip": 0.5}
 
 
 def _ddpg_update_cases() -> list[Case]:

@@ -446,6 +446,7 @@ def _update_with(shuffle: str = "each epoch", use_valid: bool = True,
             minibatches = 0
             order = {"each epoch": lambda: torch.randperm(size), "once": lambda: once,
                      "never": lambda: torch.arange(size)}[shuffle]()
+            assert order is not None  # once is None only when shuffle != "once"
             for start in range(0, size, config.batch_size):
                 index = order[start:start + config.batch_size]
                 if len(index) < 2 and skip_single:
