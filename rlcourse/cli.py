@@ -27,18 +27,28 @@ class UsageError(Exception):
 
 
 def _train(args: argparse.Namespace) -> int:
-    from rlcourse.runner import TrainRequest, TrainRequestError, train_run
+    from rlcourse.runner import (
+        TrainRequestError,
+        request_from_arguments,
+        resume_run,
+        train_run,
+    )
 
-    # --overwrite is left out of the recorded command: it says where to write, not how to train.
-    command = ["rlcourse", *(arg for arg in args.argv if arg != "--overwrite")]
-    request = TrainRequest(
-        algo=args.algo, env_id=args.env, out=args.out, seed=args.seed,
-        total_steps=args.total_steps, workers=args.workers, backend=args.backend,
-        address=args.address, assignments=tuple(args.set or ()), quick=is_quick(),
-        overwrite=args.overwrite, progress=None if args.progress else False,
-        command=shlex.join(command))
     try:
-        return train_run(request)
+        if args.resume:
+            given = [f"--{name.replace('_', '-')}" for name in
+                     ("algo", "env", "seed", "workers", "backend", "address", "out", "set")
+                     if getattr(args, name)] + (["--overwrite"] if args.overwrite else [])
+            if given:
+                raise TrainRequestError(
+                    f"--resume continues the run's recorded command: {', '.join(given)} "
+                    "cannot be given with it (only --total-steps, a longer budget, and "
+                    "--no-progress)")
+            return resume_run(args.resume, args.total_steps,
+                              progress=None if args.progress else False)
+        # --overwrite is left out of the recorded command: it says where to write, not how.
+        command = ["rlcourse", *(arg for arg in args.argv if arg != "--overwrite")]
+        return train_run(request_from_arguments(args, is_quick(), shlex.join(command)))
     except TrainRequestError as error:
         raise UsageError(str(error)) from None
 
@@ -212,28 +222,13 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
+    from rlcourse.runner import add_train_arguments
+
     parser = argparse.ArgumentParser(prog="rlcourse", description="The rlcourse command line.")
     commands = parser.add_subparsers(dest="command", required=True)
 
     train = commands.add_parser("train", help="train an agent and write a run directory")
-    train.add_argument("algo", help="algorithm, e.g. reinforce")
-    train.add_argument("--env", required=True, help="Gymnasium id, e.g. CartPole-v1")
-    train.add_argument("--seed", type=int)
-    train.add_argument("--total-steps", type=int)
-    train.add_argument("--workers", type=int,
-                       help="worker processes of an asynchronous algorithm (a3c; default: one "
-                       "per core)")
-    train.add_argument("--backend", choices=["processes", "ray"],
-                       help="where a3c's workers run: forked processes (default) or Ray actors")
-    train.add_argument("--address", help="with --backend ray: the Ray cluster to join "
-                       "(HOST:PORT or auto; default: start a local Ray instance)")
-    train.add_argument("--out", help="run directory (default runs/ALGO-ENV-seedN)")
-    train.add_argument("--overwrite", action="store_true",
-                       help="replace the run that --out already holds (refused otherwise)")
-    train.add_argument("--set", action="append", metavar="KEY=VALUE",
-                       help="override a hyperparameter (repeatable)")
-    train.add_argument("--no-progress", dest="progress", action="store_false",
-                       help="hide the progress bar")
+    add_train_arguments(train)
     train.set_defaults(func=_train)
 
     evaluate = commands.add_parser("evaluate", help="evaluate a trained agent")

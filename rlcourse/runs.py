@@ -31,9 +31,11 @@ from rlcourse.checkpoints import atomic_write_bytes
 
 METRIC_COLUMNS = ("step", "episode", "return", "length", "wall_s")
 RUN_FILES = ("config.json", "metrics.csv", "metrics.csv.gz", "updates.csv", "updates.csv.gz",
-             "model.pt", "curve.png", "weights.json")
-"""A run's own files: what a training writes, and ``rlcourse.tools.half_precision``'s record
-of its ``model.pt`` (``--overwrite`` removes them all)."""
+             "model.pt", "curve.png", "weights.json", "resume.pt", "resume.prev.pt")
+"""A run's own files: what a training writes, its resumable state (``rlcourse.resumable``;
+the replay memories beside it are ``resume-*.npz``) and ``rlcourse.tools.half_precision``'s
+record of its ``model.pt`` (``--overwrite`` removes them all)."""
+MEMORY_FILE_PATTERN = "resume-*.npz"
 
 
 @dataclass
@@ -60,6 +62,17 @@ class EpisodeLog:
 
     def __len__(self) -> int:
         return len(self.returns)
+
+    def state_dict(self) -> dict[str, list]:
+        """The log as plain lists."""
+        return {"steps": list(self.steps), "returns": list(self.returns),
+                "lengths": list(self.lengths), "wall_s": list(self.wall_s),
+                "workers": list(self.workers)}
+
+    def load_state_dict(self, state: dict[str, list]) -> None:
+        """Continue from ``state_dict()``'s log (in place: the trainer's reference stays)."""
+        for name in ("steps", "returns", "lengths", "wall_s", "workers"):
+            getattr(self, name)[:] = list(state[name])
 
     def recent_mean(self, window: int = 100) -> float:
         """Mean return of the last ``window`` episodes (nan before the first one)."""
@@ -194,10 +207,33 @@ class RunDirectory:
                     "another --out, or pass --overwrite to replace it")
             for name in RUN_FILES:
                 (self.path / name).unlink(missing_ok=True)
+            for memory in self.path.glob(MEMORY_FILE_PATTERN):
+                memory.unlink()
             write_json(self.path / "config.json", self.config)
         except BaseException:
             self.close()
             raise
+
+    @classmethod
+    def reopen(cls, path: str | os.PathLike, record: dict[str, Any]) -> RunDirectory:
+        """Take the folder of an existing run to continue it (``rlcourse train --resume``):
+        its files are kept, ``record`` (``{"utc", "at_step", "total_steps"}``) is appended to
+        ``config.json``'s ``resumes``, and what only a finished run has is cleared until it
+        finishes again. A ValueError when another training is writing to it."""
+        run = cls.__new__(cls)
+        run.path, run._made_here = Path(path), False
+        run._lock = _lock_folder(run.path)
+        try:
+            run.config = read_config(run.path)
+            for key in ("train_wall_s", "stopped_early_at_step"):
+                run.config.pop(key, None)
+            run.config.setdefault("resumes", []).append(dict(record))
+            run.config["config"]["total_steps"] = record["total_steps"]
+            write_json(run.path / "config.json", run.config)
+        except BaseException:
+            run.close()
+            raise
+        return run
 
     def close(self) -> None:
         """Let another training take the folder (the process's exit does the same)."""

@@ -97,6 +97,11 @@ class RunConfig:
     init_from: str = ""
     """A run directory (or its ``model.pt``) of an agent of the same algorithm whose networks
     this run starts from (a curriculum); empty: a random initialisation."""
+    checkpoint_minutes: float = 10.0
+    """Minutes of wall time between resumable states (``rlcourse train --resume DIR``)."""
+    save_replay: bool = True
+    """Save the replay memory with the resumable state (off-policy algorithms); False: a
+    resumed run starts with an empty memory, and says so."""
 
     def checks(self) -> list[tuple[bool, str]]:
         """The algorithm's own ``(condition, message)`` pairs (none here)."""
@@ -115,6 +120,7 @@ class RunConfig:
             (self.eval_seed >= 0, "eval_seed must be non-negative"),
             (not math.isnan(self.stop_return), "stop_return must be a number (inf: never)"),
             (self.torch_threads >= 1, "torch_threads must be at least 1"),
+            (self.checkpoint_minutes > 0, "checkpoint_minutes must be positive"),
             *self.checks(),
         ])
 
@@ -140,14 +146,24 @@ class Callbacks:
         on_evaluation: called after every evaluation with the list of all so far
             (``{"steps", "mean", "std"}`` each; the CLI stores it in ``config.json``).
         stop_on_interrupt: while training, the first Ctrl-C asks the run to stop at its next
-            report, as if its budget were spent (the result's ``stopped_early_at_step`` says
-            where); a second Ctrl-C interrupts at once.
+            report where its state can be saved, as if its budget were spent (the result's
+            ``stopped_early_at_step`` says where); a second Ctrl-C interrupts at once.
+        on_checkpoint: called as ``on_checkpoint(state, memories)`` every
+            ``config.checkpoint_minutes`` and when the loop ends, at a moment when the state
+            can be restored exactly: ``state`` is everything the run's next step depends on
+            (``rlcourse.resumable``), ``memories`` the replay memories to save beside it (empty
+            with ``config.save_replay`` off). The CLI writes them to the run directory.
+        resume_from: a state that ``on_checkpoint`` received (read back by
+            ``rlcourse.resumable.read_state``, with ``"memory_files"`` naming the saved
+            memories): the run continues from it instead of starting anew.
     """
 
     on_episodes: Callable[[int, EpisodeLog], bool] | None = None
     on_best: Callable[[int, dict[str, Any]], None] | None = None
     on_evaluation: Callable[[list[dict[str, float]]], None] | None = None
     stop_on_interrupt: bool = False
+    on_checkpoint: Callable[[dict[str, Any], dict[str, Any]], None] | None = None
+    resume_from: dict[str, Any] | None = None
 
 
 class StopOnInterrupt:
@@ -213,10 +229,15 @@ class TrainingSession:
         self.best = KeepBest(0, config.total_steps, evaluate=lambda: None, state=dict)
         self.start = time.perf_counter()
         self.stopped_early_at_step: int | None = None
+        self.resumed_at_step: int | None = None
         self._reported_episodes = 0
         self._stack = contextlib.ExitStack()
         self._interrupt = StopOnInterrupt()
         self.bar: Any = None
+        self._tracked: dict[str, Any] = {}
+        self._memories: dict[str, Any] = {}
+        self._values: Callable[[], dict[str, Any]] = dict
+        self._last_checkpoint = time.monotonic()
 
     def __enter__(self) -> TrainingSession:
         self.config.validate()
@@ -259,6 +280,73 @@ class TrainingSession:
             stop_return=config.stop_return, on_evaluation=self.callbacks.on_evaluation)
         return self.best
 
+    # --- resumable state ------------------------------------------------------------------------
+
+    def track(self, objects: dict[str, Any], values: Callable[[], dict[str, Any]] | None = None,
+              memories: dict[str, Any] | None = None) -> None:
+        """Name what the run's resumable state holds: ``objects`` (networks, optimisers, NumPy
+        generators, and anything with ``state_dict`` / ``load_state_dict``: the stepper, the
+        update log, normalisers), ``memories`` (replay memories, saved apart and compressed)
+        and ``values``, a function returning the loop's own counters (read at each
+        checkpoint, so it sees their current values)."""
+        self._tracked.update(objects)
+        self._memories.update(memories or {})
+        if values is not None:
+            self._values = values
+
+    def restore(self) -> dict[str, Any] | None:
+        """Continue from ``callbacks.resume_from``, if given: every tracked object, the replay
+        memories, keep-best's record, the clock and the random states are put back as they
+        were; returns the loop's counters as ``values`` gave them (None for a new run).
+        Called once, after the trainer's setup and ``track``, before its loop."""
+        state = self.callbacks.resume_from
+        if state is None:
+            return None
+        from rlcourse.replay import load_memory
+        from rlcourse.resumable import ResumeError, set_global_random_states
+
+        saved = state["objects"]
+        if sorted(saved) != sorted(self._tracked):
+            raise ResumeError(f"the resumable state holds {sorted(saved)}, this training "
+                              f"tracks {sorted(self._tracked)}: it was written by another "
+                              "algorithm or version")
+        for name, obj in self._tracked.items():
+            _load_state(obj, saved[name])
+        for name, memory in self._memories.items():
+            path = state.get("memory_files", {}).get(name)
+            if path is not None:
+                load_memory(path, memory)
+        self.best.load_state_dict(state["keep_best"])
+        self._reported_episodes = int(state["reported_episodes"])
+        self.start = time.perf_counter() - float(state["wall_s"])
+        self.resumed_at_step = int(state["steps"])
+        set_global_random_states(state["random"])  # last: setup drew from them
+        return dict(state["values"])
+
+    def _ready_to_save(self) -> bool:
+        return all(getattr(obj, "ready_to_save", lambda: True)() for obj in self._tracked.values())
+
+    def checkpoint(self, steps: int) -> bool:
+        """Hand the resumable state at ``steps`` to ``callbacks.on_checkpoint`` (when it is
+        set and the state can be restored exactly now); True when it was written."""
+        from rlcourse.resumable import FORMAT, global_random_states
+
+        if (self.callbacks.on_checkpoint is None or not self._tracked
+                or not self._ready_to_save()):
+            return False
+        state = {"format": FORMAT, "steps": int(steps), "wall_s": self.wall_s,
+                 "objects": {name: _save_state(obj) for name, obj in self._tracked.items()},
+                 "values": self._values(), "keep_best": self.best.state_dict(),
+                 "reported_episodes": self._reported_episodes,
+                 "random": global_random_states()}
+        memories = self._memories if self.config.save_replay else {}
+        self.callbacks.on_checkpoint(state, memories)
+        self._last_checkpoint = time.monotonic()
+        return True
+
+    def _checkpoint_due(self) -> bool:
+        return time.monotonic() - self._last_checkpoint >= 60.0 * self.config.checkpoint_minutes
+
     def advance(self, steps: int) -> None:
         """Move the progress bar to ``steps`` (capped at the budget)."""
         self.bar.update(max(min(steps, self.config.total_steps) - self.bar.n, 0))
@@ -278,15 +366,20 @@ class TrainingSession:
                                  best=f"{self.best.best_mean:.1f}")
         asked = (finished and self.callbacks.on_episodes is not None
                  and self.callbacks.on_episodes(steps, log))
-        if self._interrupt.requested and finished:
+        if self._interrupt.requested and (self._ready_to_save() or not self._tracked):
             self.stopped_early_at_step = steps
             return True
-        return bool(asked) or self.best.should_stop
+        stop = bool(asked) or self.best.should_stop
+        if not stop and self._checkpoint_due():
+            self.checkpoint(steps)
+        return stop
 
     def finish(self, steps: int, restore: Callable[[dict[str, Any]], Any] | None = None
                ) -> dict[str, Any] | None:
-        """The evaluation at the end (with ``eval_interval``), then ``restore(best_state)``
+        """The resumable state at the end of the loop (for a longer budget with ``--resume``),
+        the evaluation at the end (with ``eval_interval``), then ``restore(best_state)``
         where a network was kept; returns the kept state (None without evaluations)."""
+        self.checkpoint(steps)
         best_state = self.best.finish(steps)
         if best_state is not None and restore is not None:
             restore(best_state)
@@ -303,6 +396,24 @@ class TrainingSession:
         return {"wall_s": self.wall_s, "evaluations": self.best.evaluations,
                 "selected_step": self.best.best_step,
                 "stopped_early_at_step": self.stopped_early_at_step}
+
+
+def _save_state(obj: Any) -> Any:
+    """A tracked object's state: a NumPy generator's bit-generator state, else ``state_dict()``
+    (networks and optimisers are deep-copied, so training on does not change it)."""
+    if isinstance(obj, np.random.Generator):
+        return dict(obj.bit_generator.state)
+    if isinstance(obj, (nn.Module, torch.optim.Optimizer)):
+        return copy.deepcopy(obj.state_dict())
+    return obj.state_dict()
+
+
+def _load_state(obj: Any, state: Any) -> None:
+    """Put a saved state back into the tracked object (the same object keeps being used)."""
+    if isinstance(obj, np.random.Generator):
+        obj.bit_generator.state = state
+    else:
+        obj.load_state_dict(state)
 
 
 @dataclass(kw_only=True)
@@ -452,6 +563,35 @@ class VectorStepper:
         """Close the environments."""
         self.envs.close()
 
+    def ready_to_save(self) -> bool:
+        """True when no copy waits for its reset (no episode ended on the last step): the
+        moment at which the environments' state can be saved and restored exactly."""
+        return not self.resetting.any()
+
+    def state_dict(self) -> dict[str, Any]:
+        """What restores the stepper and its environments exactly (``ready_to_save`` first)."""
+        from rlcourse.envs.vector import vector_env_state
+
+        return {"obs": self.obs.copy(), "resetting": self.resetting.copy(),
+                "episode_return": self.episode_return.copy(),
+                "episode_length": self.episode_length.copy(), "steps": self.steps,
+                "elapsed": time.perf_counter() - self.start, "log": self.log.state_dict(),
+                "envs": vector_env_state(self.envs)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from ``state_dict()``'s moment (the environments were made and reset as
+        for a new run)."""
+        from rlcourse.envs.vector import restore_vector_env
+
+        restore_vector_env(self.envs, state["envs"])
+        self.obs = np.asarray(state["obs"])
+        self.resetting = np.asarray(state["resetting"], dtype=bool)
+        self.episode_return = np.asarray(state["episode_return"], dtype=np.float64)
+        self.episode_length = np.asarray(state["episode_length"], dtype=np.int64)
+        self.steps = int(state["steps"])
+        self.start = time.perf_counter() - float(state["elapsed"])
+        self.log.load_state_dict(state["log"])
+
 
 # --- keeping the best network -------------------------------------------------------------------
 
@@ -515,6 +655,18 @@ class KeepBest:
             self._evaluate(steps)
         return self.best_state
 
+    def state_dict(self) -> dict[str, Any]:
+        """Its record: every evaluation, the best so far and its network, the next due."""
+        return {"evaluations": [dict(e) for e in self.evaluations], "best_mean": self.best_mean,
+                "best_step": self.best_step, "best_state": self.best_state,
+                "next_evaluation": self.next_evaluation}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from ``state_dict()``'s record."""
+        self.evaluations = [dict(e) for e in state["evaluations"]]
+        self.best_mean, self.best_step = state["best_mean"], state["best_step"]
+        self.best_state, self.next_evaluation = state["best_state"], state["next_evaluation"]
+
     def _evaluate(self, steps: int) -> None:
         score = self.evaluate()
         self.evaluations.append({"steps": steps, "mean": score.mean, "std": score.std})
@@ -558,6 +710,17 @@ class UpdateLog:
                 for key in keys}
         self.rows.append({"update": self._updates, "step": step, **mean})
         self._pending = []
+
+    def state_dict(self) -> dict[str, Any]:
+        """The rows, the updates not yet averaged into one and the count."""
+        return {"every": self.every, "rows": [dict(r) for r in self.rows],
+                "pending": [dict(r) for r in self._pending], "updates": self._updates}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from ``state_dict()``'s log."""
+        self.every, self._updates = int(state["every"]), int(state["updates"])
+        self.rows = [dict(r) for r in state["rows"]]
+        self._pending = [dict(r) for r in state["pending"]]
 
     def column(self, name: str) -> list[float]:
         """One metric across the rows (NaN where a row lacks it)."""
@@ -640,6 +803,11 @@ class RunningMeanStd:
                 "var": torch.from_numpy(self.var.copy()), "count": float(self.count),
                 "clip": self.clip}
 
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Take the statistics of ``state_dict()`` (in place)."""
+        other = RunningMeanStd.from_state_dict(state)
+        self.mean, self.var, self.count, self.clip = other.mean, other.var, other.count, other.clip
+
     @classmethod
     def from_state_dict(cls, state: dict[str, Any]) -> RunningMeanStd:
         """The inverse of ``state_dict``."""
@@ -667,6 +835,15 @@ class RewardScaler:
         self.clip = float(clip)
         self.returns = np.zeros(num_envs, dtype=np.float64)
         self.statistics = RunningMeanStd(())
+
+    def state_dict(self) -> dict[str, Any]:
+        """The running returns and their statistics."""
+        return {"returns": self.returns.copy(), "statistics": self.statistics.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from ``state_dict()``."""
+        self.returns = np.asarray(state["returns"], dtype=np.float64).copy()
+        self.statistics = RunningMeanStd.from_state_dict(state["statistics"])
 
     def scale(self, rewards: torch.Tensor, terminated: torch.Tensor, truncated: torch.Tensor,
               valid: torch.Tensor) -> torch.Tensor:

@@ -35,6 +35,8 @@ and returns what was learnt (the command line then saves it).
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import multiprocessing as mp
 import os
 import queue as queue_module
@@ -367,6 +369,30 @@ def train(config: A3CConfig, progress: bool | None = None, callbacks: Callbacks 
                        algo="a3c", **session.outcome())
 
 
+class SharedOptimizerState:
+    """The shared optimiser's statistics for the resumable state: saved as its
+    ``state_dict()``, and put back *into* the shared tensors (loading the optimiser's state
+    the usual way would replace them with tensors the workers do not share)."""
+
+    def __init__(self, optimizer: torch.optim.Optimizer) -> None:
+        self.optimizer = optimizer
+
+    def state_dict(self) -> dict[str, Any]:
+        """A copy of the optimiser's state."""
+        return copy.deepcopy(self.optimizer.state_dict())
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Copy the saved statistics into the shared tensors, in place."""
+        parameters = [p for group in self.optimizer.param_groups for p in group["params"]]
+        for index, saved in state["state"].items():
+            for name, value in saved.items():
+                target = self.optimizer.state[parameters[int(index)]][name]
+                target.copy_(torch.as_tensor(value, dtype=target.dtype))
+        for group, saved_group in zip(self.optimizer.param_groups, state["param_groups"],
+                                      strict=True):
+            group.update({k: v for k, v in saved_group.items() if k != "params"})
+
+
 def run_worker_processes(session: TrainingSession, global_model: ActorCritic,
                          spec: ActorCriticSpec, log: EpisodeLog, updates: UpdateLog,
                          update_fn: UpdateFn | None, optimizer_fn: OptimizerFn | None) -> int:
@@ -382,6 +408,13 @@ def run_worker_processes(session: TrainingSession, global_model: ActorCritic,
     global_model.share_memory()
     optimizer = (optimizer_fn or make_shared_optimizer)(global_model, config)
     counter, stop, messages = context.Value("q", 0), context.Event(), context.Queue()
+    session.track({"model": global_model, "optimizer": SharedOptimizerState(optimizer),
+                   "log": log, "updates": updates}, values=lambda: {"steps": counter.value})
+    resumed = session.restore()
+    if resumed is not None:  # the workers play new episodes, from seeds the run has not used
+        counter.value = int(resumed["steps"])
+        config = dataclasses.replace(config, seed=config.seed + 1_000 * config.worker_count
+                                     + int(resumed["steps"]))
     workers = [context.Process(target=run_worker, daemon=True, name=f"a3c-worker-{rank}",
                                args=(rank, config, spec, global_model, optimizer, counter, stop,
                                      messages, update_fn))

@@ -319,6 +319,10 @@ def train(config: ActorCriticConfig, progress: bool | None = None,
             state=policy.state_dict,
             checkpoint=lambda steps, state: _checkpoint(spec, state, config, steps))
         updates = UpdateLog()
+        session.track({"policy": policy, "actor_optimizer": actor_optimizer, "stepper": stepper,
+                       "updates": updates, **{name: critics[name] for name in critic_optimizers},
+                       **{f"{name}_optimizer": opt for name, opt in critic_optimizers.items()}})
+        session.restore()
         while stepper.steps < config.total_steps:
             # 1. A batch of episode parts, each followed to its episode's end.
             batch = collect_batch(stepper, policy, config.gamma)

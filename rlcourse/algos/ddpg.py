@@ -262,6 +262,15 @@ class ExplorationNoise:
         """Change the noise scale (a fraction of half the range) from the next sample on."""
         self.scale = sigma * self.half_range
 
+    def state_dict(self) -> dict[str, Any]:
+        """The OU process's state and the scale (the random stream is the trainer's)."""
+        return {"state": self.state.copy(), "scale": np.array(self.scale, copy=True)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from ``state_dict()``."""
+        self.state = np.array(state["state"], dtype=np.float64, copy=True)
+        self.scale = np.array(state["scale"], copy=True)
+
     def sample(self, starting: np.ndarray) -> np.ndarray:
         """Noise ``(N, act_dim)``; the OU process restarts at 0 where ``starting`` is True."""
         white = self.rng.standard_normal(self.state.shape)
@@ -328,6 +337,22 @@ def deterministic_evaluation(actor: DeterministicActor, config: DDPGConfig) -> E
                     config.eval_seed)
 
 
+def build_learner(obs_dim: int, low: np.ndarray, high: np.ndarray, config: DDPGConfig,
+                  algo: str) -> tuple[Learner, torch.optim.Optimizer, torch.optim.Optimizer]:
+    """The actor, critics and targets (the actor and its target from ``config.init_from``'s
+    actor where it names one; the critics always fresh), and Adam for the actor and for the
+    critics."""
+    learner = Learner(obs_dim, low, high, config)
+    if config.init_from:
+        state = initial_weights(config.init_from, algo, "actor", actor_spec(learner, config))
+        learner.actor.load_state_dict(state)
+        learner.actor_target.load_state_dict(state)
+    actor_optimizer = torch.optim.Adam(learner.actor.parameters(), lr=config.actor_learning_rate)
+    critic_optimizer = torch.optim.Adam(learner.critics.parameters(),
+                                        lr=config.critic_learning_rate)
+    return learner, actor_optimizer, critic_optimizer
+
+
 def remember_flat(step: VectorStep, replay: ReplayBuffer) -> None:
     """Store a vector step's transitions with flat observations (the critic's input); the
     vector env's reset-only rows are left out."""
@@ -376,15 +401,8 @@ def train(config: DDPGConfig, progress: bool | None = None, callbacks: Callbacks
             raise ValueError(f"{algo} needs a 1-D Box action space, got {action_space}")
         low, high = action_space.low.astype(np.float32), action_space.high.astype(np.float32)
         obs_dim = observation_dim(envs.single_observation_space)
-        learner = Learner(obs_dim, low, high, config)
-        if config.init_from:
-            state = initial_weights(config.init_from, algo, "actor", actor_spec(learner, config))
-            learner.actor.load_state_dict(state)
-            learner.actor_target.load_state_dict(state)
-        actor_optimizer = torch.optim.Adam(learner.actor.parameters(),
-                                           lr=config.actor_learning_rate)
-        critic_optimizer = torch.optim.Adam(learner.critics.parameters(),
-                                            lr=config.critic_learning_rate)
+        learner, actor_optimizer, critic_optimizer = build_learner(obs_dim, low, high, config,
+                                                                   algo)
         replay = ReplayBuffer(config.buffer_size, (obs_dim,), np.float32,
                               int(rng.integers(2**31)), action_shape=(len(low),),
                               action_dtype=np.float32)
@@ -396,8 +414,16 @@ def train(config: DDPGConfig, progress: bool | None = None, callbacks: Callbacks
                           checkpoint=lambda steps, state: actor_checkpoint(learner, state, config,
                                                                            steps, algo))
         updates = UpdateLog(every=100)
-        critic_updates = steps_since_round = 0
-        starting = np.ones(config.num_envs, dtype=bool)
+        session.track({"learner": learner, "actor_optimizer": actor_optimizer,
+                       "critic_optimizer": critic_optimizer, "rng": rng, "noise": noise,
+                       "stepper": stepper, "updates": updates},
+                      values=lambda: {"critic_updates": critic_updates,
+                                      "round": steps_since_round, "starting": starting.copy()},
+                      memories={"replay": replay})
+        counters = session.restore() or {"critic_updates": 0, "round": 0,
+                                         "starting": np.ones(config.num_envs, dtype=bool)}
+        critic_updates, steps_since_round = counters["critic_updates"], counters["round"]
+        starting = np.asarray(counters["starting"], dtype=bool)
 
         while stepper.steps < config.total_steps:
             # 1. Act: uniformly at first, then mu(s) plus exploration noise, in the bounds.

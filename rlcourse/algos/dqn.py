@@ -417,13 +417,7 @@ def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks 
         envs = session.closing(make_vector_env(config.env_id, config.num_envs))
         spec = q_network_spec_for(envs.single_observation_space, envs.single_action_space,
                                   config.hidden_sizes, config.dueling)
-        q_net = QNetwork(spec)
-        if config.init_from:
-            q_net.load_state_dict(initial_weights(config.init_from, "dqn", "q", spec))
-        target_net = copy.deepcopy(q_net).requires_grad_(False)
-        # fused: one kernel for the whole parameter update, measurably faster for small nets.
-        optimizer = torch.optim.Adam(q_net.parameters(), lr=config.learning_rate,
-                                     eps=config.adam_eps, fused=True)
+        q_net, target_net, optimizer = build_q_networks(spec, config)
         replay = _replay_memory(config, spec, seed=int(rng.integers(2**31)))
         n_step = (NStepAccumulator(config.n_step, config.gamma, config.num_envs)
                   if config.n_step > 1 else None)
@@ -434,7 +428,13 @@ def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks 
                           checkpoint=lambda steps, state: dqn_checkpoint(spec, state, config,
                                                                          steps))
         updates = UpdateLog(every=100)
-        steps_since_round = steps_since_sync = 0
+        session.track({"q": q_net, "target": target_net, "optimizer": optimizer, "rng": rng,
+                       "stepper": stepper, "updates": updates,
+                       **({} if n_step is None else {"n_step": n_step})},
+                      values=lambda: {"round": steps_since_round, "sync": steps_since_sync},
+                      memories={"replay": replay})
+        counters = session.restore() or {"round": 0, "sync": 0}
+        steps_since_round, steps_since_sync = counters["round"], counters["sync"]
 
         while stepper.steps < config.total_steps:
             # 1. Act epsilon-greedily and remember the transitions.
@@ -471,6 +471,20 @@ def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks 
         session.finish(stepper.steps, restore=q_net.load_state_dict)
     return TrainResult(q_net=q_net, log=stepper.log, config=config, network_spec=spec,
                        updates=updates, **session.outcome())
+
+
+def build_q_networks(spec: dict[str, Any], config: DQNConfig
+                     ) -> tuple[QNetwork, QNetwork, torch.optim.Optimizer]:
+    """The online network ``theta`` (from ``config.init_from``'s where it names one), its
+    target copy ``theta'`` (no gradients) and Adam over ``theta``."""
+    q_net = QNetwork(spec)
+    if config.init_from:
+        q_net.load_state_dict(initial_weights(config.init_from, "dqn", "q", spec))
+    target_net = copy.deepcopy(q_net).requires_grad_(False)
+    # fused: one kernel for the whole parameter update, measurably faster for small nets.
+    optimizer = torch.optim.Adam(q_net.parameters(), lr=config.learning_rate,
+                                 eps=config.adam_eps, fused=True)
+    return q_net, target_net, optimizer
 
 
 def remember(step: VectorStep, replay: ReplayMemory, n_step: NStepAccumulator | None) -> None:

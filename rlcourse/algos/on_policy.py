@@ -258,9 +258,11 @@ RolloutUpdate = Callable[[ActorCritic, torch.optim.Optimizer, Rollout, Any], dic
 def train_on_rollouts(algo: str, config: Any, progress: bool | None,
                       callbacks: Callbacks | None, update: RolloutUpdate,
                       make_optimizer: Callable[[ActorCritic], torch.optim.Optimizer],
-                      initialise: Callable[[ActorCritic], None] | None = None) -> TrainResult:
+                      initialise: Callable[[ActorCritic], None] | None = None,
+                      tracked: dict[str, Any] | None = None) -> TrainResult:
     """The loop A2C and PPO share (``config`` has ``num_envs``, ``n_steps`` and
-    ``normalize_observations``):
+    ``normalize_observations``; ``tracked``: what else the update keeps from one rollout to
+    the next, for the resumable state, such as PPO's reward scaler):
 
       1. roll out ``n_steps`` steps of every one of ``num_envs`` environments;
       2. set the step size (annealed with ``anneal_lr``) and ``update`` on the rollout;
@@ -278,6 +280,11 @@ def train_on_rollouts(algo: str, config: Any, progress: bool | None,
         _, kept = keep_best_actor_critic(session, model, spec, observation_space, action_space,
                                          normalizer, algo)
         updates = UpdateLog()
+        session.track({"model": model, "optimizer": optimizer, "stepper": stepper,
+                       "updates": updates,
+                       **({} if normalizer is None else {"normalizer": normalizer}),
+                       **(tracked or {})})
+        session.restore()
 
         while stepper.steps < config.total_steps:
             # 1. Roll out n_steps steps of every environment with the current policy.

@@ -281,7 +281,8 @@ def train(config: PPOConfig, progress: bool | None = None, callbacks: Callbacks 
         "ppo", config, progress, callbacks, learn,
         make_optimizer=lambda model: torch.optim.Adam(model.parameters(),
                                                       lr=config.learning_rate, eps=1e-5),
-        initialise=None if config.orthogonal_init else default_initialisation)
+        initialise=None if config.orthogonal_init else default_initialisation,
+        tracked=None if reward_scaler is None else {"reward_scaler": reward_scaler})
 
 
 # --- rebuilding a trained agent --------------------------------------------------------------

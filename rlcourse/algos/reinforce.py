@@ -331,7 +331,12 @@ def train(config: ReinforceConfig, progress: bool | None = None,
             checkpoint=lambda steps, state: reinforce_checkpoint(spec, state, value, config,
                                                                  steps))
         log, updates = EpisodeLog(), UpdateLog()
-        steps = 0
+        optional = {"value": value, "value_optimizer": value_optimizer}
+        session.track({"policy": policy, "policy_optimizer": policy_optimizer, "rng": rng,
+                       "log": log, "updates": updates,
+                       **{name: obj for name, obj in optional.items() if obj is not None}},
+                      values=lambda: {"steps": steps})
+        steps = (session.restore() or {"steps": 0})["steps"]
         while steps < config.total_steps:
             if config.anneal_alpha:
                 set_learning_rate(policy_optimizer, annealed(config.alpha, steps,

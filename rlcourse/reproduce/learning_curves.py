@@ -38,7 +38,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from rlcourse.runner import TrainRequest, train_run
+from rlcourse.runner import TrainRequest, resume_run, train_run
 
 TEST_SEED = 10_000
 THRESHOLDS = {"CartPole-v1": 475.0, "rlcourse/ContinuousCartPole-v0": 475.0,
@@ -189,14 +189,32 @@ def finished_run(run_dir: Path, argv: Sequence[str], quick: bool) -> bool:
         config = read_config(run_dir)
     except ValueError:
         return False
-    def without_out(words: Sequence[str]) -> list[str]:
-        at = list(words).index("--out") if "--out" in words else len(words)
-        return [*words[:at], *words[at + 2:]]
-
     recorded = shlex.split(config.get("command") or "")
-    return (without_out(recorded) == without_out(["rlcourse", *argv])
+    return (_without_out(recorded) == _without_out(["rlcourse", *argv])
             and config.get("train_wall_s") is not None and bool(config.get("quick")) == quick
             and "stopped_early_at_step" not in config)
+
+
+def resumable_run(run_dir: Path, argv: Sequence[str], quick: bool) -> bool:
+    """Whether ``run_dir`` holds an unfinished run of this command with a resumable state
+    (``rlcourse.resumable``), which the sweep continues rather than trains again."""
+    from rlcourse.resumable import STATE_FILE
+    from rlcourse.runs import read_config
+
+    if not (run_dir / STATE_FILE).is_file():
+        return False
+    try:
+        config = read_config(run_dir)
+    except (FileNotFoundError, ValueError):
+        return False
+    return (_without_out(shlex.split(config.get("command") or ""))
+            == _without_out(["rlcourse", *argv]) and bool(config.get("quick")) == quick)
+
+
+def _without_out(words: Sequence[str]) -> list[str]:
+    """A command's words without its ``--out DIR`` (a sweep folder may move)."""
+    at = list(words).index("--out") if "--out" in words else len(words)
+    return [*words[:at], *words[at + 2:]]
 
 
 def check_options(env_id: str, seeds: Sequence[int], algos: Sequence[str] | None,
@@ -272,9 +290,13 @@ def sweep(env_id: str, seeds: Sequence[int], out_dir: str | os.PathLike,
             argv = request.command_line()[1:]
             if finished_run(run_dir, argv, quick):
                 log(f"{label} seed {seed}: kept the finished run in {run_dir}")
+            elif resumable_run(run_dir, argv, quick):
+                log(f"{label} seed {seed}: rlcourse train --resume {run_dir}")
+                with contextlib.redirect_stdout(sys.stderr):
+                    code = resume_run(run_dir, progress=False)
             else:
                 log(f"{label} seed {seed}: rlcourse {shlex.join(argv)}")
-                # An unfinished run of the sweep's own is trained again in its place.
+                # An unfinished run that cannot be resumed is trained again in its place.
                 with contextlib.redirect_stdout(sys.stderr):
                     code = train_run(request)
                 if code != 0:

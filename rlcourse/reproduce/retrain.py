@@ -19,6 +19,8 @@ cluster every node therefore needs this package installed, but no shared file sy
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import os
 import shlex
 import shutil
@@ -170,16 +172,42 @@ def plan(run_dir: str | os.PathLike) -> Retrain:
     return Retrain(run_dir, tuple(with_out(argv, run_dir)), quick=bool(config.get("quick")))
 
 
-def train_in_temp_dir(argv: Sequence[str], quick: bool = False) -> Outcome:
-    """Run ``rlcourse train ...`` (``argv`` as ``plan`` gives it) with its ``--out`` in a fresh
-    temporary folder; on success the outcome holds that run directory's files."""
+WORK_DIR = Path("runs") / ".retrain"
+"""Where a local retraining trains (``--train`` with the processes backend): a folder per
+command, kept until its run is installed, so an interrupted ``--train`` resumes it."""
+
+
+def work_dir_for(argv: Sequence[str]) -> Path:
+    """The folder a local retraining of ``argv`` trains in (the same command, the same one)."""
+    digest = hashlib.sha1(shlex.join(argv).encode()).hexdigest()[:12]
+    name = Path(option_value(argv, "--out") or "run").name
+    return WORK_DIR / f"{name}-{digest}"
+
+
+def train_in_temp_dir(argv: Sequence[str], quick: bool = False,
+                      work_dir: Path | None = None) -> Outcome:
+    """Run ``rlcourse train ...`` (``argv`` as ``plan`` gives it) with its ``--out`` in a
+    folder of its own: a fresh temporary one, or ``work_dir``, where a run that was stopped
+    before is resumed from its resumable state (``rlcourse train --resume``) rather than
+    trained again; on success the outcome holds that run directory's files (its resumable
+    state left out) and ``work_dir`` is removed."""
+    from rlcourse.resumable import STATE_FILE
+
     environment = dict(os.environ)
     environment.pop(QUICK_ENV_VAR, None)
     if quick:
         environment[QUICK_ENV_VAR] = "1"
-    with tempfile.TemporaryDirectory(prefix="rlcourse-retrain-") as tmp:
-        out = Path(tmp) / "run"
-        command = [sys.executable, "-m", "rlcourse.cli", *with_out(argv, out)[1:]]
+    with contextlib.ExitStack() as stack:
+        if work_dir is None:
+            work_dir = Path(stack.enter_context(
+                tempfile.TemporaryDirectory(prefix="rlcourse-retrain-")))
+        out = work_dir / "run"
+        if (out / STATE_FILE).is_file():
+            command = [sys.executable, "-m", "rlcourse.cli", "train", "--resume", str(out),
+                       "--no-progress"]
+        else:
+            shutil.rmtree(out, ignore_errors=True)
+            command = [sys.executable, "-m", "rlcourse.cli", *with_out(argv, out)[1:]]
         start = time.perf_counter()
         completed = subprocess.run(command, capture_output=True, text=True, env=environment,
                                    stdin=subprocess.DEVNULL, check=False)
@@ -187,8 +215,17 @@ def train_in_temp_dir(argv: Sequence[str], quick: bool = False) -> Outcome:
         files: dict[str, bytes] = {}
         if completed.returncode == 0:
             files = {path.relative_to(out).as_posix(): path.read_bytes()
-                     for path in sorted(out.rglob("*")) if path.is_file()}
+                     for path in sorted(out.rglob("*"))
+                     if path.is_file() and not _resumable_file(path.name)}
+            shutil.rmtree(work_dir, ignore_errors=True)
     return Outcome(completed.returncode, completed.stdout, completed.stderr, wall_s, files)
+
+
+def _resumable_file(name: str) -> bool:
+    """Whether a run directory's file is part of its resumable state (not shipped)."""
+    from rlcourse.resumable import RESUME_FILES
+
+    return name in RESUME_FILES or (name.startswith("resume-") and name.endswith(".npz"))
 
 
 def install(job: Retrain, outcome: Outcome) -> None:
@@ -306,7 +343,7 @@ def _run_processes(jobs: list[Retrain], bar: Any) -> Iterable[tuple[Retrain, Out
     # stage of a curriculum starts from the retrained earlier stage.
     for job in jobs:
         bar.set_postfix_str(job.name)
-        yield job, train_in_temp_dir(job.argv or (), job.quick)
+        yield job, train_in_temp_dir(job.argv or (), job.quick, work_dir_for(job.argv or ()))
 
 
 def _run_ray(jobs: list[Retrain], bar: Any,
