@@ -21,6 +21,11 @@ the next observation, so that a truncated transition can still bootstrap from ``
 
 from __future__ import annotations
 
+import json
+import os
+import tempfile
+import zipfile
+import zlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -71,6 +76,34 @@ class ReplaySample:
 def _check_capacity(capacity: int) -> None:
     if not isinstance(capacity, int) or isinstance(capacity, bool) or capacity < 1:
         raise ValueError(f"capacity must be a positive integer, got {capacity!r}")
+
+
+def _rng_state(rng: np.random.Generator) -> dict:
+    """The generator's bit-generator state as plain data (ints and strings)."""
+    return json.loads(json.dumps(rng.bit_generator.state))
+
+
+def _check_state_matches(owner: str, expected: dict[str, Any], state: dict[str, Any]) -> None:
+    """Raise a ``ValueError`` naming the first setting of ``state`` that differs from the
+    memory's own (``expected``): capacity, shapes, dtypes..."""
+    if state.get("kind") != owner:
+        raise ValueError(f"the saved state is of a {state.get('kind')!r}, not a {owner}")
+    for name, mine in expected.items():
+        theirs = state.get(name)
+        if isinstance(mine, tuple) and isinstance(theirs, list):
+            theirs = tuple(theirs)
+        if theirs != mine:
+            raise ValueError(f"cannot load the saved {owner}: its {name} is {theirs!r}, this "
+                             f"one's is {mine!r} (build it with the same arguments)")
+
+
+def _load_array(owner: str, state: dict[str, Any], name: str, shape: tuple[int, ...],
+                dtype: np.dtype) -> np.ndarray:
+    values = np.asarray(state[name])
+    if values.shape != shape or values.dtype != dtype:
+        raise ValueError(f"cannot load the saved {owner}: {name} is {values.dtype} "
+                         f"{values.shape}, expected {dtype} {shape}")
+    return values
 
 
 def _check_batch_size(batch_size: int, available: int) -> None:
@@ -182,6 +215,41 @@ class ReplayBuffer:
                   "truncated": self.truncated, "n_steps": self.n_steps}
         batch = sample_minibatch(memory, self.size, batch_size, self.rng)
         return ReplaySample(**{name: torch.from_numpy(values) for name, values in batch.items()})
+
+    def _settings(self) -> dict[str, Any]:
+        return {"capacity": self.capacity, "obs_shape": self.obs_shape,
+                "obs_dtype": str(self.obs.dtype), "action_shape": self.action_shape,
+                "action_dtype": str(self.actions.dtype)}
+
+    _ARRAYS = ("obs", "next_obs", "actions", "rewards", "terminated", "truncated", "n_steps")
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to carry on exactly: the settings, ``position``, ``size``, the
+        sampling generator's state and copies of the filled rows of every array."""
+        state: dict[str, Any] = {"kind": "ReplayBuffer", **self._settings(),
+                                 "position": self.position, "size": self.size,
+                                 "rng_state": _rng_state(self.rng)}
+        for name in self._ARRAYS:
+            state[name] = getattr(self, name)[:self.size].copy()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Load a ``state_dict`` into this buffer, built with the same arguments (a
+        ``ValueError`` names the first mismatch: capacity, shapes, dtypes)."""
+        _check_state_matches("ReplayBuffer", self._settings(), state)
+        size, position = int(state["size"]), int(state["position"])
+        if not 0 <= size <= self.capacity or not 0 <= position < self.capacity:
+            raise ValueError(f"cannot load the saved ReplayBuffer: size {size} and position "
+                             f"{position} do not fit a capacity of {self.capacity}")
+        loaded = {name: _load_array("ReplayBuffer", state, name,
+                                    (size, *getattr(self, name).shape[1:]),
+                                    getattr(self, name).dtype) for name in self._ARRAYS}
+        for name, values in loaded.items():
+            array = getattr(self, name)
+            array[:size] = values
+            array[size:] = 1 if name == "n_steps" else 0
+        self.size, self.position = size, position
+        self.rng.bit_generator.state = state["rng_state"]
 
     def bytes_per_transition(self) -> float:
         """Memory of the preallocated arrays divided by the capacity."""
@@ -329,6 +397,45 @@ class FrameStackReplay:
             n_steps=torch.ones(batch_size),
         )
 
+    def _settings(self) -> dict[str, Any]:
+        return {"capacity": self.capacity, "frame_shape": self.frame_shape, "stack": self.stack}
+
+    _ARRAYS = ("frames", "actions", "rewards", "terminated", "truncated", "episode",
+               "written_at", "has_transition")
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to carry on exactly: the settings, the counters, the sampling
+        generator's state and copies of the written slots of the frame ring and of its
+        episode bookkeeping."""
+        filled = min(self.writes, self.capacity)  # slots are written in order from 0
+        state: dict[str, Any] = {"kind": "FrameStackReplay", **self._settings(),
+                                 "current": self.current, "writes": self.writes,
+                                 "episodes": self.episodes, "ended": self._ended,
+                                 "rng_state": _rng_state(self.rng)}
+        for name in self._ARRAYS:
+            state[name] = getattr(self, name)[:filled].copy()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Load a ``state_dict`` into this memory, built with the same arguments (a
+        ``ValueError`` names the first mismatch: capacity, frame shape, stack)."""
+        _check_state_matches("FrameStackReplay", self._settings(), state)
+        writes = int(state["writes"])
+        if writes < 0:
+            raise ValueError(f"cannot load the saved FrameStackReplay: writes is {writes}")
+        filled = min(writes, self.capacity)
+        loaded = {name: _load_array("FrameStackReplay", state, name,
+                                    (filled, *getattr(self, name).shape[1:]),
+                                    getattr(self, name).dtype) for name in self._ARRAYS}
+        unwritten = {"episode": -1, "written_at": -1}  # as __init__ leaves them; others 0
+        for name, values in loaded.items():
+            array = getattr(self, name)
+            array[:filled] = values
+            array[filled:] = unwritten.get(name, 0)
+        self.current, self.writes = int(state["current"]), writes
+        self.episodes, self._ended = int(state["episodes"]), bool(state["ended"])
+        self.rng.bit_generator.state = state["rng_state"]
+
     def bytes_per_transition(self) -> float:
         """Memory of the preallocated arrays divided by the capacity: about one frame
         (``H * W`` bytes) plus a few dozen bytes of bookkeeping."""
@@ -357,6 +464,38 @@ class NStepAccumulator:
             raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
         self.n, self.gamma = n, gamma
         self.pending: list[list[tuple]] = [[] for _ in range(num_envs)]
+
+    def state_dict(self) -> dict[str, Any]:
+        """``n``, ``gamma`` and, per environment ``i``, copies of its pending steps as arrays
+        ``pending_obs_i`` ``(k, *obs_shape)``, ``pending_actions_i`` and ``pending_rewards_i``
+        (float64, the exact Python floats)."""
+        state: dict[str, Any] = {"kind": "NStepAccumulator", "n": self.n, "gamma": self.gamma,
+                                 "num_envs": len(self.pending)}
+        for env, queue in enumerate(self.pending):
+            state[f"pending_obs_{env}"] = (np.stack([np.array(q[0]) for q in queue])
+                                           if queue else np.zeros(0))
+            state[f"pending_actions_{env}"] = (np.stack([np.array(q[1]) for q in queue])
+                                               if queue else np.zeros(0))
+            state[f"pending_rewards_{env}"] = np.array([q[2] for q in queue], dtype=np.float64)
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Load a ``state_dict`` into an accumulator with the same ``n``, ``gamma`` and
+        ``num_envs`` (a ``ValueError`` names the mismatch)."""
+        _check_state_matches("NStepAccumulator", {"n": self.n, "gamma": self.gamma,
+                                                  "num_envs": len(self.pending)}, state)
+        pending: list[list[tuple]] = []
+        for env in range(len(self.pending)):
+            obs = np.asarray(state[f"pending_obs_{env}"])
+            actions = np.asarray(state[f"pending_actions_{env}"])
+            rewards = np.asarray(state[f"pending_rewards_{env}"], dtype=np.float64)
+            if not len(obs) == len(actions) == len(rewards) or len(rewards) > self.n:
+                raise ValueError(f"cannot load the saved NStepAccumulator: environment {env} "
+                                 f"has {len(obs)} observations, {len(actions)} actions and "
+                                 f"{len(rewards)} rewards pending (n = {self.n})")
+            pending.append([(obs[k].copy(), actions[k].copy() if actions.ndim > 1
+                             else actions[k], float(rewards[k])) for k in range(len(rewards))])
+        self.pending = pending
 
     def add(self, step: Any) -> Transitions | None:
         """Take one vector step (a ``rlcourse.training.VectorStep``: arrays ``(num_envs, ...)``
@@ -388,3 +527,51 @@ class NStepAccumulator:
                            terminated=np.asarray(columns[4], dtype=np.float32),
                            truncated=np.asarray(columns[5], dtype=np.float32),
                            n_steps=np.asarray(columns[6], dtype=np.float32))
+
+
+Memory = ReplayBuffer | FrameStackReplay | NStepAccumulator
+
+_META = "__meta__"
+
+
+def save_memory(path: str | os.PathLike, memory: Memory) -> None:
+    """Write ``memory.state_dict()`` to ``path`` as a compressed ``.npz`` (its arrays, and its
+    plain values as JSON), atomically: into a temporary file in the same folder, then
+    ``os.replace``, so a run killed while saving leaves the previous file whole."""
+    state = memory.state_dict()
+    arrays = {name: value for name, value in state.items() if isinstance(value, np.ndarray)}
+    meta = {name: value for name, value in state.items() if name not in arrays}
+    if _META in arrays:
+        raise ValueError(f"a memory's state may not have an array named {_META}")
+    arrays[_META] = np.array(json.dumps(meta))
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    handle, temporary = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=folder)
+    try:
+        with os.fdopen(handle, "wb") as file:
+            np.savez_compressed(file, **arrays)  # type: ignore[arg-type]
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.remove(temporary)
+        raise
+
+
+def load_memory(path: str | os.PathLike, memory: Memory) -> None:
+    """Load into ``memory`` (built with the same arguments) the state ``save_memory`` wrote to
+    ``path``. Raises a ``ValueError`` naming the file if it is truncated or corrupt, and one
+    naming the mismatch if it holds another kind or size of memory."""
+    path = os.fspath(path)
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            state: dict[str, Any] = {name: archive[name] for name in archive.files}
+        meta = json.loads(str(state.pop(_META)))
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as error:
+        raise ValueError(f"cannot read the replay memory file {path}: it is truncated or "
+                         f"corrupt ({type(error).__name__}: {error})") from error
+    state.update(meta)
+    memory.load_state_dict(state)
