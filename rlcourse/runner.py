@@ -184,7 +184,7 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None,
     algorithm, config = build_request_config(request)
     config.total_steps = int(state["config"]["total_steps"] if total_steps is None
                              else total_steps)
-    if config.total_steps < state["steps"]:
+    if total_steps is not None and total_steps < state["steps"]:
         raise TrainRequestError(f"--total-steps {config.total_steps} is below the "
                                 f"{state['steps']} steps the run has taken; give a larger "
                                 "budget, or leave it out to keep the run's own")

@@ -799,8 +799,9 @@ class RunningMeanStd:
 
     def state_dict(self) -> dict[str, Any]:
         """The statistics as tensors and numbers (``weights_only``-safe)."""
-        return {"mean": torch.from_numpy(self.mean.copy()),
-                "var": torch.from_numpy(self.var.copy()), "count": float(self.count),
+        return {"mean": torch.from_numpy(np.array(self.mean, dtype=np.float64)),
+                "var": torch.from_numpy(np.array(self.var, dtype=np.float64)),
+                "count": float(self.count),
                 "clip": self.clip}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:

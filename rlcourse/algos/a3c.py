@@ -275,6 +275,7 @@ def run_worker(rank: int, config: A3CConfig, spec: ActorCriticSpec, global_model
     if anything raises, ``("error", rank, traceback)`` before exiting with code 1.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the main process handles Ctrl-C
+    _die_with_parent()
     update = update_fn or a3c_update
     try:
         torch.set_num_threads(config.torch_threads)
@@ -307,6 +308,21 @@ def run_worker(rank: int, config: A3CConfig, spec: ActorCriticSpec, global_model
         messages.put(("error", rank, traceback.format_exc()))
         messages.close()
         messages.join_thread()
+        os._exit(1)
+
+
+def _die_with_parent() -> None:
+    """End this worker when the main process dies, even by SIGKILL (Linux): a worker left
+    behind would keep training into shared memory nobody reads, and would hold the run
+    directory's lock (inherited at the fork), so the run could not be resumed."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the daemon flag is all there is
+        return
+    if os.getppid() == 1:  # the main process died before the line above
         os._exit(1)
 
 
