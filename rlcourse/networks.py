@@ -19,6 +19,11 @@ Value-based and deterministic methods use:
 * ``DeterministicActor``: ``mu_theta(s) = low + (tanh(f(s)) + 1) / 2 * (high - low)``, an action
   always inside the bounds.
 
+Each network that a checkpoint stores is built from its *spec*, a frozen dataclass that holds
+everything needed to rebuild it (``PolicySpec``, ``ValueSpec``, ``QNetworkSpec``,
+``DeterministicActorSpec``, ``ActorCriticSpec``); ``to_dict()`` is the plain data a checkpoint
+keeps and ``from_dict()`` reads it back. The networks take the spec or that dict.
+
 Any ``Box`` observation is accepted: the MLPs flatten it (highway-env's occupancy grid is
 ``(2, 12, 12)``, 288 inputs).
 """
@@ -26,6 +31,7 @@ Any ``Box`` observation is accepted: the MLPs flatten it (highway-env's occupanc
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import Any, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -58,9 +64,40 @@ def mlp(sizes: list[int], activation: str = "tanh", output_gain: float = 1.0) ->
     return nn.Sequential(*layers)
 
 
-@dataclass
-class PolicySpec:
-    """Everything needed to rebuild a policy network from a checkpoint."""
+SpecT = TypeVar("SpecT", bound="NetworkSpec")
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    """The base of every network's spec: a frozen dataclass of plain data (ints, floats,
+    strings, lists of them) that rebuilds the network, and its checkpoint form."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form stored in checkpoints, safe for ``torch.load(weights_only=True)``
+        and JSON: one key per field, in field order."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls: type[SpecT], data: dict[str, Any]) -> SpecT:
+        """The inverse of ``to_dict`` (a key that is not a field raises ``TypeError``)."""
+        return cls(**data)
+
+    @classmethod
+    def coerce(cls: type[SpecT], spec: SpecT | dict[str, Any]) -> SpecT:
+        """``spec`` itself, or the spec that a checkpoint's dict ``spec`` describes."""
+        return cls.from_dict(spec) if isinstance(spec, dict) else spec
+
+
+@dataclass(frozen=True)
+class PolicySpec(NetworkSpec):
+    """Everything needed to rebuild a policy network (``build_policy``) from a checkpoint.
+
+    Fields: ``kind`` ``"categorical"`` or ``"gaussian"``; observations ``(B, obs_dim)``;
+    ``act_dim`` the number of discrete actions (logits ``(B, act_dim)``) or the action vector's
+    length (actions ``(B, act_dim)``); the MLP's ``hidden_sizes`` and ``activation``; a
+    Gaussian's ``action_low`` / ``action_high`` (``act_dim`` bounds each, None for categorical)
+    and its initial ``init_log_std``.
+    """
 
     kind: str  # "categorical" or "gaussian"
     obs_dim: int
@@ -70,10 +107,6 @@ class PolicySpec:
     action_low: list[float] | None = None
     action_high: list[float] | None = None
     init_log_std: float = -0.5
-
-    def to_dict(self) -> dict:
-        """Plain-data form, safe for ``torch.load(weights_only=True)`` and JSON."""
-        return asdict(self)
 
 
 class CategoricalPolicy(nn.Module):
@@ -121,12 +154,25 @@ class GaussianPolicy(nn.Module):
         return mean + self.log_std.exp() * torch.randn_like(mean)
 
 
+@dataclass(frozen=True)
+class ValueSpec(NetworkSpec):
+    """Everything needed to rebuild a ``ValueNetwork`` ``V_w`` (REINFORCE's baseline, the
+    actor-critic's critic): observations ``(B, obs_dim)``, the MLP's ``hidden_sizes`` and
+    ``activation``; values ``(B,)``."""
+
+    obs_dim: int
+    hidden_sizes: list[int]
+    activation: str = "tanh"
+
+
 class ValueNetwork(nn.Module):
     """``V_w(s)``: observations ``(B, obs_dim)`` to values ``(B,)``."""
 
-    def __init__(self, obs_dim: int, hidden_sizes: list[int], activation: str = "tanh") -> None:
+    def __init__(self, spec: ValueSpec | dict) -> None:
         super().__init__()
-        self.net = mlp([obs_dim, *hidden_sizes, 1], activation, output_gain=1.0)
+        spec = ValueSpec.coerce(spec)
+        self.spec = spec
+        self.net = mlp([spec.obs_dim, *spec.hidden_sizes, 1], spec.activation, output_gain=1.0)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """Values of shape ``(B,)``."""
@@ -182,8 +228,7 @@ def observation_to_tensor(obs: np.ndarray, observation_space: gym.Space) -> torc
 
 def build_policy(spec: PolicySpec | dict) -> Policy:
     """Build the policy network that ``spec`` (a ``PolicySpec`` or its ``to_dict()``) describes."""
-    if isinstance(spec, dict):
-        spec = PolicySpec(**spec)
+    spec = PolicySpec.coerce(spec)
     if spec.kind == "categorical":
         return CategoricalPolicy(spec)
     if spec.kind == "gaussian":
@@ -194,9 +239,26 @@ def build_policy(spec: PolicySpec | dict) -> Policy:
 # --- Q-networks (DQN) ---------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class QNetworkSpec(NetworkSpec):
+    """Everything needed to rebuild a ``QNetwork`` from a checkpoint.
+
+    Fields: ``kind`` ``"mlp"`` (on the flattened observation) or ``"conv"`` (the Nature
+    network on ``(stack, 84, 84)`` uint8 frames); observations ``(B, *obs_shape)``; Q-values
+    ``(B, num_actions)``; the MLP's ``hidden_sizes`` (ReLU; unused by ``"conv"``, whose torso
+    is fixed); ``dueling`` for the ``V + A - mean A`` head instead of one linear layer.
+    """
+
+    kind: str
+    obs_shape: list[int]
+    num_actions: int
+    hidden_sizes: list[int]
+    dueling: bool = False
+
+
 def q_network_spec_for(observation_space: gym.Space, action_space: gym.Space,
-                       hidden_sizes: list[int], dueling: bool = False) -> dict:
-    """The plain-data description of a Q-network for these spaces (stored in checkpoints).
+                       hidden_sizes: list[int], dueling: bool = False) -> QNetworkSpec:
+    """The spec of a Q-network for these spaces (its ``to_dict()`` is stored in checkpoints).
 
     A ``(stack, 84, 84)`` uint8 ``Box`` gets the Nature convolutional network, any other
     ``Box`` an MLP on the flattened observation. The action space must be ``Discrete``.
@@ -207,9 +269,8 @@ def q_network_spec_for(observation_space: gym.Space, action_space: gym.Space,
         raise ValueError(f"a Q-network needs a Box observation space, got {observation_space}")
     shape = tuple(int(d) for d in observation_space.shape)
     pixels = len(shape) == 3 and shape[1:] == (84, 84) and observation_space.dtype == np.uint8
-    return {"kind": "conv" if pixels else "mlp", "obs_shape": list(shape),
-            "num_actions": int(action_space.n), "hidden_sizes": [int(h) for h in hidden_sizes],
-            "dueling": bool(dueling)}
+    return QNetworkSpec("conv" if pixels else "mlp", list(shape), int(action_space.n),
+                        [int(h) for h in hidden_sizes], bool(dueling))
 
 
 def nature_cnn(in_channels: int) -> nn.Sequential:
@@ -250,28 +311,29 @@ class QNetwork(nn.Module):
     uint8 frames are scaled to [0, 1] inside the network, so the replay memory keeps bytes.
     """
 
-    def __init__(self, spec: dict) -> None:
+    def __init__(self, spec: QNetworkSpec | dict) -> None:
         super().__init__()
-        self.spec = dict(spec)
-        num_actions = spec["num_actions"]
-        if spec["kind"] == "conv":
-            self.torso: nn.Module = nature_cnn(spec["obs_shape"][0])
+        spec = QNetworkSpec.coerce(spec)
+        self.spec = spec
+        num_actions = spec.num_actions
+        if spec.kind == "conv":
+            self.torso: nn.Module = nature_cnn(spec.obs_shape[0])
             features = 512
-        elif spec["kind"] == "mlp":
-            sizes = [int(np.prod(spec["obs_shape"])), *spec["hidden_sizes"]]
+        elif spec.kind == "mlp":
+            sizes = [int(np.prod(spec.obs_shape)), *spec.hidden_sizes]
             self.torso = (nn.Sequential(mlp(sizes, "relu"), nn.ReLU()) if len(sizes) >= 2
                           else nn.Identity())
             features = sizes[-1]
         else:
-            raise ValueError(f"Q-network kind must be 'mlp' or 'conv', got {spec['kind']!r}")
-        self.head = (DuelingHead(features, num_actions) if spec["dueling"]
+            raise ValueError(f"Q-network kind must be 'mlp' or 'conv', got {spec.kind!r}")
+        self.head = (DuelingHead(features, num_actions) if spec.dueling
                      else nn.Linear(features, num_actions))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """Q-values ``(B, num_actions)``."""
         if obs.dtype == torch.uint8:
             obs = obs.float() / 255.0
-        if self.spec["kind"] == "mlp":
+        if self.spec.kind == "mlp":
             obs = obs.flatten(1)
         return self.head(self.torso(obs))
 
@@ -297,6 +359,19 @@ class QCritic(nn.Module):
         return self.net(torch.cat([obs.flatten(1), actions], dim=-1)).squeeze(-1)
 
 
+@dataclass(frozen=True)
+class DeterministicActorSpec(NetworkSpec):
+    """Everything needed to rebuild a ``DeterministicActor`` (DDPG's, TD3's) from a checkpoint:
+    observations ``(B, obs_dim)`` (flattened), the bounds ``action_low`` / ``action_high``
+    (``act_dim`` floats each, high > low; actions ``(B, act_dim)``), and the ReLU MLP's
+    ``hidden_sizes``."""
+
+    obs_dim: int
+    action_low: list[float]
+    action_high: list[float]
+    hidden_sizes: list[int]
+
+
 class DeterministicActor(nn.Module):
     """``mu_theta(s) = low + (tanh(f_theta(s)) + 1) / 2 * (high - low)``, shape ``(B, act_dim)``.
 
@@ -307,17 +382,18 @@ class DeterministicActor(nn.Module):
     low: torch.Tensor  # buffers (register_buffer), declared for the type checker
     high: torch.Tensor
 
-    def __init__(self, obs_dim: int, action_low: list[float], action_high: list[float],
-                 hidden_sizes: list[int], activation: str = "relu") -> None:
+    def __init__(self, spec: DeterministicActorSpec | dict) -> None:
         super().__init__()
-        low = torch.as_tensor(action_low, dtype=torch.float32)
-        high = torch.as_tensor(action_high, dtype=torch.float32)
+        spec = DeterministicActorSpec.coerce(spec)
+        self.spec = spec
+        low = torch.as_tensor(spec.action_low, dtype=torch.float32)
+        high = torch.as_tensor(spec.action_high, dtype=torch.float32)
         if low.shape != high.shape or low.dim() != 1 or not bool((high > low).all()):
-            raise ValueError(f"action bounds must be 1-D with high > low, got {action_low} and "
-                             f"{action_high}")
+            raise ValueError(f"action bounds must be 1-D with high > low, got {spec.action_low} "
+                             f"and {spec.action_high}")
         self.register_buffer("low", low)
         self.register_buffer("high", high)
-        self.net = mlp([int(obs_dim), *hidden_sizes, len(low)], activation)
+        self.net = mlp([int(spec.obs_dim), *spec.hidden_sizes, len(low)], "relu")
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """Actions ``(B, act_dim)`` inside the bounds."""
@@ -328,15 +404,17 @@ class DeterministicActor(nn.Module):
 # --- actor-critics (A2C, A3C, PPO) ----------------------------------------------------------------
 
 
-@dataclass
-class ActorCriticSpec:
-    """Everything needed to rebuild an ``ActorCritic`` from a checkpoint."""
+@dataclass(frozen=True)
+class ActorCriticSpec(NetworkSpec):
+    """Everything needed to rebuild an ``ActorCritic`` from a checkpoint: the ``policy``
+    head's ``PolicySpec`` (its ``hidden_sizes`` are the shared trunk's with ``shared_trunk``),
+    and the separate critic MLP's ``value_hidden_sizes`` (unused with ``shared_trunk``)."""
 
     policy: PolicySpec
     shared_trunk: bool = False
     value_hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """Plain-data form, safe for ``torch.load(weights_only=True)`` and JSON."""
         return {"policy": self.policy.to_dict(), "shared_trunk": self.shared_trunk,
                 "value_hidden_sizes": list(self.value_hidden_sizes)}
@@ -344,7 +422,7 @@ class ActorCriticSpec:
     @classmethod
     def from_dict(cls, data: dict) -> ActorCriticSpec:
         """The inverse of ``to_dict``."""
-        return cls(PolicySpec(**data["policy"]), bool(data["shared_trunk"]),
+        return cls(PolicySpec.from_dict(data["policy"]), bool(data["shared_trunk"]),
                    list(data["value_hidden_sizes"]))
 
 
@@ -359,8 +437,7 @@ class ActorCritic(nn.Module):
 
     def __init__(self, spec: ActorCriticSpec | dict) -> None:
         super().__init__()
-        if isinstance(spec, dict):
-            spec = ActorCriticSpec.from_dict(spec)
+        spec = ActorCriticSpec.coerce(spec)
         self.spec = spec
         policy = spec.policy
         if policy.kind not in ("categorical", "gaussian"):

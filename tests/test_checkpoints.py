@@ -75,7 +75,7 @@ def _constant_q_run(run_dir, second_action_value: float, hidden: int = 8):
         last_bias.copy_(torch.tensor([1.0, second_action_value]))
     run_dir.mkdir()
     save_checkpoint(run_dir / "model.pt",
-                    make_checkpoint("dqn", {}, {"q": (spec, q_net.state_dict())}))
+                    make_checkpoint("dqn", {}, {"q": (spec.to_dict(), q_net.state_dict())}))
     (run_dir / "config.json").write_text(json.dumps({"algo": "dqn", "env_id": "CartPole-v1"}))
     return run_dir
 

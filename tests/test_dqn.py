@@ -120,10 +120,10 @@ def test_soft_and_hard_target_updates():
 
 def test_network_spec_picks_mlp_or_conv_and_rejects_the_rest():
     assert q_network_spec_for(gym.spaces.Box(-1, 1, (4,)), gym.spaces.Discrete(2),
-                              [8])["kind"] == "mlp"
+                              [8]).kind == "mlp"
     frames = gym.spaces.Box(0, 255, (4, 84, 84), dtype=np.uint8)
     spec = q_network_spec_for(frames, gym.spaces.Discrete(2), [8])
-    assert spec["kind"] == "conv"
+    assert spec.kind == "conv"
     assert QNetwork(spec)(torch.zeros(3, 4, 84, 84, dtype=torch.uint8)).shape == (3, 2)
     with pytest.raises(ValueError, match="Discrete action space"):
         q_network_spec_for(gym.spaces.Box(-1, 1, (4,)), gym.spaces.Box(-1, 1, (1,)), [8])

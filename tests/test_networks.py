@@ -1,12 +1,22 @@
 """Policy and value networks: shapes, distributions, rebuilding from a spec."""
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
 from rlcourse.networks import (
+    ActorCritic,
+    ActorCriticSpec,
+    DeterministicActor,
+    DeterministicActorSpec,
+    PolicySpec,
+    QNetwork,
+    QNetworkSpec,
     ValueNetwork,
+    ValueSpec,
     build_policy,
     mlp,
     observation_to_tensor,
@@ -53,8 +63,35 @@ def test_discrete_observations_are_one_hot():
     torch.testing.assert_close(got, torch.tensor([[1.0, 0, 0], [0, 0, 1.0]]))
 
 
+POLICY = PolicySpec("gaussian", 3, 1, [8], "tanh", [-2.0], [2.0], -0.5)
+POLICY_DICT = {"kind": "gaussian", "obs_dim": 3, "act_dim": 1, "hidden_sizes": [8],
+               "activation": "tanh", "action_low": [-2.0], "action_high": [2.0],
+               "init_log_std": -0.5}
+
+
+@pytest.mark.parametrize("spec, stored, network", [
+    (POLICY, POLICY_DICT, build_policy),
+    (ValueSpec(3, [8]), {"obs_dim": 3, "hidden_sizes": [8], "activation": "tanh"}, ValueNetwork),
+    (QNetworkSpec("mlp", [3], 2, [8], True),
+     {"kind": "mlp", "obs_shape": [3], "num_actions": 2, "hidden_sizes": [8], "dueling": True},
+     QNetwork),
+    (DeterministicActorSpec(3, [-2.0], [2.0], [8]),
+     {"obs_dim": 3, "action_low": [-2.0], "action_high": [2.0], "hidden_sizes": [8]},
+     DeterministicActor),
+    (ActorCriticSpec(POLICY, False, [16]),
+     {"policy": POLICY_DICT, "shared_trunk": False, "value_hidden_sizes": [16]}, ActorCritic),
+])
+def test_every_spec_is_stored_as_its_checkpoint_dict_and_read_back(spec, stored, network):
+    # The stored keys are those of every checkpoint written so far: they must not change.
+    assert spec.to_dict() == stored and list(spec.to_dict()) == list(stored)
+    assert type(spec).from_dict(stored) == spec
+    assert network(stored).spec == network(spec).spec == spec
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(spec, dataclasses.fields(spec)[0].name, None)  # frozen: no field changes
+
+
 def test_value_network_shape():
-    assert ValueNetwork(4, [8])(torch.randn(7, 4)).shape == (7,)
+    assert ValueNetwork(ValueSpec(4, [8]))(torch.randn(7, 4)).shape == (7,)
 
 
 def test_bad_inputs_are_clear_errors():

@@ -13,6 +13,7 @@ from rlcourse.algos.registry import act_fn_from_checkpoint, check_action_space, 
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.networks import (
     DeterministicActor,
+    DeterministicActorSpec,
     QCritic,
     QNetwork,
     observation_dim,
@@ -215,7 +216,7 @@ def test_check_settings_names_the_first_failure():
 def test_old_checkpoints_are_upgraded_and_the_new_shape_is_checked():
     state = QNetwork(q_network_spec_for(gym.spaces.Box(-1, 1, (4,)), gym.spaces.Discrete(2),
                                         [8])).state_dict()
-    spec = q_network_spec_for(gym.spaces.Box(-1, 1, (4,)), gym.spaces.Discrete(2), [8])
+    spec = q_network_spec_for(gym.spaces.Box(-1, 1, (4,)), gym.spaces.Discrete(2), [8]).to_dict()
     old = {"algo": "dqn", "network_spec": spec, "q_state": state, "config": {},
            "selected_step": 5}
     new = upgrade_checkpoint(old)
@@ -245,12 +246,12 @@ def test_any_box_observation_is_flattened():
 
 def test_critic_and_deterministic_actor():
     torch.manual_seed(0)
-    actor = DeterministicActor(3, [-2.0, 0.0], [2.0, 1.0], [16])
+    actor = DeterministicActor(DeterministicActorSpec(3, [-2.0, 0.0], [2.0, 1.0], [16]))
     actions = actor(torch.randn(100, 3) * 50)  # large inputs saturate the tanh
     assert actions.shape == (100, 2)
     assert bool((actions[:, 0] >= -2).all() and (actions[:, 0] <= 2).all())
     assert bool((actions[:, 1] >= 0).all() and (actions[:, 1] <= 1).all())
-    middle = DeterministicActor(3, [-2.0, 0.0], [2.0, 1.0], [16])
+    middle = DeterministicActor(actor.spec)
     torch.nn.init.zeros_(middle.net[-1].weight)
     torch.nn.init.zeros_(middle.net[-1].bias)
     torch.testing.assert_close(middle(torch.randn(4, 3)), torch.tensor([[0.0, 0.5]] * 4))
@@ -261,7 +262,7 @@ def test_critic_and_deterministic_actor():
     values.sum().backward()
     assert act.grad is not None and act.grad.abs().sum() > 0  # grad_a Q for the actor
     with pytest.raises(ValueError, match="high > low"):
-        DeterministicActor(3, [1.0], [1.0], [8])
+        DeterministicActor(DeterministicActorSpec(3, [1.0], [1.0], [8]))
 
 
 def test_running_mean_std_matches_the_moments_of_everything_seen():

@@ -55,7 +55,15 @@ from rlcourse.algos.base import initial_weights, make_checkpoint, policy_act_fn_
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate, policy_act_fn
 from rlcourse.hyperparameters import defaults
-from rlcourse.networks import Policy, PolicySpec, ValueNetwork, build_policy, mlp, policy_spec_for
+from rlcourse.networks import (
+    Policy,
+    PolicySpec,
+    ValueNetwork,
+    ValueSpec,
+    build_policy,
+    mlp,
+    policy_spec_for,
+)
 from rlcourse.returns import batched_discounted_returns
 from rlcourse.runs import EpisodeLog
 from rlcourse.training import (
@@ -303,7 +311,8 @@ def train(config: ActorCriticConfig, progress: bool | None = None,
         actor_optimizer = torch.optim.Adam(policy.parameters(), lr=config.actor_lr)
         value = q = None
         if config.psi in ("advantage", "td"):
-            value = ValueNetwork(spec.obs_dim, config.critic_hidden_sizes, config.activation)
+            value = ValueNetwork(ValueSpec(spec.obs_dim, list(config.critic_hidden_sizes),
+                                             config.activation))
         if config.psi in ("q", "advantage"):
             q = QNetwork(spec.obs_dim, spec.act_dim, config.critic_hidden_sizes,
                          config.activation)

@@ -115,11 +115,12 @@ def upgrade_checkpoint(checkpoint: dict[str, Any]) -> dict[str, Any]:
     if {"policy_spec", "policy_state"} <= checkpoint.keys():
         networks = {"policy": (checkpoint["policy_spec"], checkpoint["policy_state"])}
         if "value_state" in checkpoint:
-            hidden = config.get("baseline_hidden_sizes", [32])
-            networks["value"] = ({"hidden_sizes": hidden,
-                                  "activation": config.get("activation", "tanh"),
-                                  "obs_dim": checkpoint["policy_spec"]["obs_dim"]},
-                                 checkpoint["value_state"])
+            from rlcourse.networks import ValueSpec
+
+            value = ValueSpec(checkpoint["policy_spec"]["obs_dim"],
+                              config.get("baseline_hidden_sizes", [32]),
+                              config.get("activation", "tanh"))
+            networks["value"] = (value.to_dict(), checkpoint["value_state"])
         return make_checkpoint(algo or "reinforce", config, networks)
     raise ValueError("not an rlcourse checkpoint: expected the keys algo, config and networks "
                      f"(found {sorted(checkpoint)})")

@@ -56,7 +56,7 @@ from rlcourse.algos.base import initial_weights, make_checkpoint, network_entry
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate
 from rlcourse.hyperparameters import defaults
-from rlcourse.networks import DeterministicActor, QCritic, observation_dim
+from rlcourse.networks import DeterministicActor, DeterministicActorSpec, QCritic, observation_dim
 from rlcourse.replay import ReplayBuffer, ReplaySample, valid_transitions
 from rlcourse.runs import EpisodeLog
 from rlcourse.training import (
@@ -169,8 +169,8 @@ class Learner(nn.Module):
     def __init__(self, obs_dim: int, action_low: np.ndarray, action_high: np.ndarray,
                  config: DDPGConfig) -> None:
         super().__init__()
-        self.actor = DeterministicActor(obs_dim, action_low.tolist(), action_high.tolist(),
-                                        config.actor_hidden_sizes)
+        self.actor = DeterministicActor(DeterministicActorSpec(
+            obs_dim, action_low.tolist(), action_high.tolist(), list(config.actor_hidden_sizes)))
         act_dim = len(action_low)
         self.critics = nn.ModuleList(
             QCritic(obs_dim, act_dim, config.critic_hidden_sizes)
@@ -298,18 +298,19 @@ class TrainResult(RunOutcome):
                                 self.selected_step, self.algo)
 
 
-def actor_spec(learner: Learner, config: DDPGConfig) -> dict[str, Any]:
+def actor_spec(learner: Learner, config: DDPGConfig) -> DeterministicActorSpec:
     """What rebuilds the actor: its input size, bounds and hidden sizes."""
-    return {"obs_dim": learner.critics[0].obs_dim, "action_low": learner.actor.low.tolist(),
-            "action_high": learner.actor.high.tolist(),
-            "hidden_sizes": list(config.actor_hidden_sizes)}
+    return DeterministicActorSpec(cast(QCritic, learner.critics[0]).obs_dim,
+                                  learner.actor.low.tolist(), learner.actor.high.tolist(),
+                                  list(config.actor_hidden_sizes))
 
 
 def actor_checkpoint(learner: Learner, actor_state: dict[str, torch.Tensor], config: DDPGConfig,
                      selected_step: int | None, algo: str) -> dict:
     """The checkpoint of a deterministic actor (DDPG's or TD3's)."""
     return make_checkpoint(algo, asdict(config),
-                           {"actor": (actor_spec(learner, config), actor_state)}, selected_step)
+                           {"actor": (actor_spec(learner, config).to_dict(), actor_state)},
+                           selected_step)
 
 
 def deterministic_act_fn(actor: DeterministicActor) -> ActFn:
@@ -378,7 +379,8 @@ def train(config: DDPGConfig, progress: bool | None = None, callbacks: Callbacks
         obs_dim = observation_dim(envs.single_observation_space)
         learner = Learner(obs_dim, low, high, config)
         if config.init_from:
-            state = initial_weights(config.init_from, algo, "actor", actor_spec(learner, config))
+            state = initial_weights(config.init_from, algo, "actor",
+                                    actor_spec(learner, config).to_dict())
             learner.actor.load_state_dict(state)
             learner.actor_target.load_state_dict(state)
         actor_optimizer = torch.optim.Adam(learner.actor.parameters(),
@@ -441,8 +443,7 @@ def train(config: DDPGConfig, progress: bool | None = None, callbacks: Callbacks
 def actor_from_checkpoint(checkpoint: dict[str, Any], algo: str = "ddpg") -> DeterministicActor:
     """The actor saved by ``TrainResult.checkpoint()``, in eval mode."""
     spec, state = network_entry(checkpoint, "actor", algo)
-    actor = DeterministicActor(spec["obs_dim"], spec["action_low"], spec["action_high"],
-                               spec["hidden_sizes"])
+    actor = DeterministicActor(spec)
     actor.load_state_dict(state)
     return actor.eval()
 

@@ -59,7 +59,7 @@ from rlcourse.algos.base import initial_weights, make_checkpoint, network_entry
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate
 from rlcourse.hyperparameters import defaults
-from rlcourse.networks import QNetwork, q_network_spec_for
+from rlcourse.networks import QNetwork, QNetworkSpec, q_network_spec_for
 from rlcourse.replay import (
     FrameStackReplay,
     NStepAccumulator,
@@ -368,7 +368,7 @@ class TrainResult(RunOutcome):
     q_net: QNetwork
     log: EpisodeLog
     config: DQNConfig
-    network_spec: dict[str, Any]
+    network_spec: QNetworkSpec
     updates: UpdateLog = field(default_factory=UpdateLog)
     """The mean loss, Q and gradient norm of every 100 gradient steps."""
 
@@ -378,10 +378,10 @@ class TrainResult(RunOutcome):
                               self.selected_step)
 
 
-def dqn_checkpoint(network_spec: dict[str, Any], q_state: dict[str, torch.Tensor],
+def dqn_checkpoint(network_spec: QNetworkSpec, q_state: dict[str, torch.Tensor],
                    config: DQNConfig, selected_step: int | None) -> dict:
     """The checkpoint dict that ``q_network_from_checkpoint`` reads (``weights_only``-safe)."""
-    return make_checkpoint("dqn", asdict(config), {"q": (network_spec, q_state)},
+    return make_checkpoint("dqn", asdict(config), {"q": (network_spec.to_dict(), q_state)},
                            selected_step)
 
 
@@ -419,7 +419,7 @@ def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks 
                                   config.hidden_sizes, config.dueling)
         q_net = QNetwork(spec)
         if config.init_from:
-            q_net.load_state_dict(initial_weights(config.init_from, "dqn", "q", spec))
+            q_net.load_state_dict(initial_weights(config.init_from, "dqn", "q", spec.to_dict()))
         target_net = copy.deepcopy(q_net).requires_grad_(False)
         # fused: one kernel for the whole parameter update, measurably faster for small nets.
         optimizer = torch.optim.Adam(q_net.parameters(), lr=config.learning_rate,
@@ -428,7 +428,7 @@ def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks 
         n_step = (NStepAccumulator(config.n_step, config.gamma, config.num_envs)
                   if config.n_step > 1 else None)
         stepper = VectorStepper(envs, config.seed,
-                                obs_dtype=None if spec["kind"] == "conv" else np.float32)
+                                obs_dtype=None if spec.kind == "conv" else np.float32)
         session.keep_best(evaluate=lambda: greedy_evaluation(q_net, config),
                           state=q_net.state_dict,
                           checkpoint=lambda steps, state: dqn_checkpoint(spec, state, config,
@@ -441,7 +441,7 @@ def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks 
             epsilon = linear_schedule(stepper.steps, config.total_steps,
                                       config.exploration_initial_eps,
                                       config.exploration_final_eps, config.exploration_fraction)
-            actions = epsilon_greedy(q_net, stepper.obs, epsilon, spec["num_actions"], rng)
+            actions = epsilon_greedy(q_net, stepper.obs, epsilon, spec.num_actions, rng)
             step = stepper.step(actions)
             remember(step, replay, n_step)
             new_steps = int(step.valid.sum())
@@ -484,17 +484,17 @@ def remember(step: VectorStep, replay: ReplayMemory, n_step: NStepAccumulator | 
         replay.add(valid_transitions(step))
 
 
-def _replay_memory(config: DQNConfig, spec: dict[str, Any], seed: int) -> ReplayMemory:
+def _replay_memory(config: DQNConfig, spec: QNetworkSpec, seed: int) -> ReplayMemory:
     """Frames stored once for pixels (one environment, 1-step targets), whole observations
     otherwise."""
-    if spec["kind"] == "conv":
+    if spec.kind == "conv":
         if config.num_envs != 1 or config.n_step != 1:
             raise ValueError("pixel input uses the frame-stack replay memory, which takes one "
                              f"environment and 1-step targets (got num_envs={config.num_envs}, "
                              f"n_step={config.n_step})")
-        return FrameStackReplay(config.buffer_size, tuple(spec["obs_shape"][1:]),
-                                spec["obs_shape"][0], seed)
-    return ReplayBuffer(config.buffer_size, tuple(spec["obs_shape"]), np.float32, seed)
+        return FrameStackReplay(config.buffer_size, (spec.obs_shape[1], spec.obs_shape[2]),
+                                spec.obs_shape[0], seed)
+    return ReplayBuffer(config.buffer_size, tuple(spec.obs_shape), np.float32, seed)
 
 
 # --- rebuilding a trained agent --------------------------------------------------------------
@@ -519,12 +519,12 @@ def act_fn_from_checkpoint(checkpoint: dict[str, Any], env_id: str,
     env = gym.make(env_id)
     try:
         expected = q_network_spec_for(env.observation_space, env.action_space,
-                                      q_net.spec["hidden_sizes"], q_net.spec["dueling"])
+                                      q_net.spec.hidden_sizes, q_net.spec.dueling)
     finally:
         env.close()
-    if expected["obs_shape"] != q_net.spec["obs_shape"]:
+    if expected.obs_shape != q_net.spec.obs_shape:
         raise ValueError(f"the checkpoint's network takes observations of shape "
-                         f"{q_net.spec['obs_shape']}, but {env_id} gives {expected['obs_shape']}")
+                         f"{q_net.spec.obs_shape}, but {env_id} gives {expected.obs_shape}")
     epsilon = 0.0 if deterministic else float(
         checkpoint.get("config", {}).get("exploration_final_eps", 0.05))
     return q_network_act_fn(q_net, epsilon)
@@ -535,10 +535,10 @@ def q_network_act_fn(q_net: QNetwork, epsilon: float = 0.0, seed: int = 0) -> Ac
     (greedy, ``argmax_a Q(s, a)``, at the default ``epsilon = 0``), its draws seeded by
     ``seed``; observations are cast to the network's input dtype."""
     rng = np.random.default_rng(seed)
-    dtype = np.uint8 if q_net.spec["kind"] == "conv" else np.float32
+    dtype = np.uint8 if q_net.spec.kind == "conv" else np.float32
 
     def act(obs: np.ndarray) -> np.ndarray:
         return epsilon_greedy(q_net, np.asarray(obs, dtype=dtype), epsilon,
-                              q_net.spec["num_actions"], rng)
+                              q_net.spec.num_actions, rng)
 
     return act

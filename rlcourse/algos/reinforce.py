@@ -25,7 +25,6 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -39,6 +38,7 @@ from rlcourse.networks import (
     Policy,
     PolicySpec,
     ValueNetwork,
+    ValueSpec,
     build_policy,
     observation_to_tensor,
     policy_spec_for,
@@ -265,10 +265,9 @@ class TrainResult(RunOutcome):
                                     self.config, self.selected_step)
 
 
-def value_spec(spec: PolicySpec, config: ReinforceConfig) -> dict[str, Any]:
+def value_spec(spec: PolicySpec, config: ReinforceConfig) -> ValueSpec:
     """What rebuilds the baseline ``V_w``: its input size, hidden sizes and activation."""
-    return {"obs_dim": spec.obs_dim, "hidden_sizes": list(config.baseline_hidden_sizes),
-            "activation": config.activation}
+    return ValueSpec(spec.obs_dim, list(config.baseline_hidden_sizes), config.activation)
 
 
 def reinforce_checkpoint(spec: PolicySpec, policy_state: dict[str, torch.Tensor],
@@ -277,7 +276,7 @@ def reinforce_checkpoint(spec: PolicySpec, policy_state: dict[str, torch.Tensor]
     """The checkpoint of a REINFORCE policy (and its baseline, where it has one)."""
     networks = {"policy": (spec.to_dict(), policy_state)}
     if value is not None:
-        networks["value"] = (value_spec(spec, config), value.state_dict())
+        networks["value"] = (value_spec(spec, config).to_dict(), value.state_dict())
     return make_checkpoint("reinforce", asdict(config), networks, selected_step)
 
 
@@ -320,7 +319,7 @@ def train(config: ReinforceConfig, progress: bool | None = None,
         policy_optimizer = make_optimizer(policy.parameters(), lr=config.alpha)
         value = value_optimizer = None
         if config.baseline:
-            value = ValueNetwork(spec.obs_dim, config.baseline_hidden_sizes, config.activation)
+            value = ValueNetwork(value_spec(spec, config))
             value_optimizer = make_optimizer(value.parameters(), lr=config.alpha_w)
         if config.init_from:
             policy.load_state_dict(initial_weights(config.init_from, "reinforce", "policy",

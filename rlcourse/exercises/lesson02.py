@@ -22,7 +22,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from rlcourse.algos.reinforce import ReinforceConfig, reinforce_iteration, reinforce_loss
+from rlcourse.algos.reinforce import (
+    ReinforceConfig,
+    reinforce_iteration,
+    reinforce_loss,
+    value_spec,
+)
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.exercises.harness import (
     StepRecorder,
@@ -334,7 +339,7 @@ def _call_reinforce_iteration(fn: Callable[..., Any], inputs: dict) -> dict:
         policy_optimizer = make_optimizer(policy.parameters(), lr=config.alpha)
         value = value_optimizer = None
         if config.baseline:
-            value = ValueNetwork(spec.obs_dim, config.baseline_hidden_sizes, config.activation)
+            value = ValueNetwork(value_spec(spec, config))
             value_optimizer = make_optimizer(value.parameters(), lr=config.alpha_w)
         iterations = []
         value_parameters = list(value.parameters()) if value is not None else []

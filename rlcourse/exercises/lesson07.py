@@ -53,7 +53,7 @@ from rlcourse.exercises.harness import (
 )
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
 from rlcourse.exercises.spec import Case, Exercise, WrongOutput, compare_tensors, tensor_to_plain
-from rlcourse.networks import DeterministicActor, QCritic
+from rlcourse.networks import DeterministicActor, DeterministicActorSpec, QCritic
 from rlcourse.replay import ReplaySample
 from rlcourse.threads import torch_threads
 from rlcourse.training import soft_update
@@ -530,7 +530,7 @@ def _polyak_nets(inputs: dict) -> tuple[nn.Module, nn.Module]:
     def build() -> nn.Module:
         kind, obs_dim = inputs["kind"], inputs["obs_dim"]
         if kind == "actor":
-            return DeterministicActor(obs_dim, [-2.0], [2.0], [8])
+            return DeterministicActor(DeterministicActorSpec(obs_dim, [-2.0], [2.0], [8]))
         if kind == "critics":
             return nn.ModuleList(QCritic(obs_dim, 1, [8]) for _ in range(2))
         return QCritic(obs_dim, 1, [8, 8])
