@@ -179,8 +179,8 @@ class StopOnInterrupt:
 
     def _handle(self, signum: int, frame: Any) -> None:
         self.requested = True
-        print("rlcourse train: stopping at the next episode's end (Ctrl-C again to interrupt)",
-              file=sys.stderr)
+        print("rlcourse train: stopping at the next moment its state can be saved (Ctrl-C "
+              "again to interrupt)", file=sys.stderr)
         signal.signal(signal.SIGINT, self._previous)
 
     def __enter__(self) -> StopOnInterrupt:
@@ -366,7 +366,7 @@ class TrainingSession:
                                  best=f"{self.best.best_mean:.1f}")
         asked = (finished and self.callbacks.on_episodes is not None
                  and self.callbacks.on_episodes(steps, log))
-        if self._interrupt.requested and (self._ready_to_save() or not self._tracked):
+        if self._interrupt.requested and (self._ready_to_save() if self._tracked else finished):
             self.stopped_early_at_step = steps
             return True
         stop = bool(asked) or self.best.should_stop

@@ -172,7 +172,7 @@ def test_keep_best_evaluates_on_schedule_stops_at_stop_return_and_restores_the_b
     assert len(histories) == 4 and outcome["stopped_early_at_step"] is None
 
 
-def test_ctrl_c_stops_a_run_at_its_next_episode_and_says_where():
+def test_ctrl_c_stops_an_untracked_run_at_its_next_episode_and_says_where():
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     log = EpisodeLog()
     try:
@@ -234,3 +234,39 @@ def test_the_sweep_and_the_cli_do_not_import_each_other():
     for path in (root / "reproduce").glob("*.py"):
         assert "rlcourse.cli" not in imported(path), path
     assert "rlcourse.cli" not in imported(root / "runner.py")
+
+
+class Stepper:
+    def __init__(self):
+        self.ready = False
+
+    def ready_to_save(self):
+        return self.ready
+
+    def state_dict(self):
+        return {}
+
+    def load_state_dict(self, state):
+        pass
+
+
+def test_ctrl_c_stops_a_tracked_run_where_its_state_can_be_saved_and_saves_it():
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    saved = []
+    stepper = Stepper()
+    log = EpisodeLog()
+    try:
+        callbacks = Callbacks(stop_on_interrupt=True,
+                              on_checkpoint=lambda state, memories: saved.append(state))
+        with TrainingSession("test", RunConfig(total_steps=100), progress=False,
+                             callbacks=callbacks) as session:
+            session.track({"stepper": stepper}, values=lambda: {"x": 1})
+            signal.raise_signal(signal.SIGINT)
+            assert not session.report(3, log)  # a copy waits for its reset: not yet
+            stepper.ready = True
+            assert session.report(4, log)
+            session.finish(4)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert session.outcome()["stopped_early_at_step"] == 4
+    assert [state["steps"] for state in saved] == [4] and saved[0]["values"] == {"x": 1}
