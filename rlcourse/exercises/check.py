@@ -8,7 +8,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rlcourse.exercises.spec import Case, Exercise, WrongOutput, describe_inputs
+from rlcourse.exercises.spec import (
+    Case,
+    Exercise,
+    WrongOutput,
+    describe_inputs,
+    diagnosis_parts,
+)
 
 PASSED, FAILED, NOT_IMPLEMENTED, ERROR = "passed", "failed", "not implemented", "error"
 _PACKAGE_DIR = str(Path(__file__).resolve().parents[1])
@@ -47,8 +53,8 @@ def run_case(exercise: Exercise, fn: Callable[..., Any], case: Case) -> CaseResu
     except Exception as error:  # the student's code may raise anything
         return CaseResult(case, ERROR, f"{exercise.name} raised {type(error).__name__}: {error}"
                           f"{_where_it_failed(error)}")
-    diagnosis = exercise.compare(case, expected, got)
-    return CaseResult(case, PASSED if diagnosis is None else FAILED, diagnosis or "")
+    message, _ = diagnosis_parts(exercise.compare(case, expected, got))
+    return CaseResult(case, PASSED if message is None else FAILED, message or "")
 
 
 def run_check(exercise: Exercise, fn: Callable[..., Any],

@@ -22,11 +22,57 @@ Plain = Any  # JSON-compatible data
 
 @dataclass(frozen=True)
 class Case:
-    """One test case: the inputs (plain data), a short name, and the hint shown on failure."""
+    """One test case: the inputs (plain data), a short name, and the hint shown on failure.
+
+    ``group`` names what the case tests (``"terminated vs truncated"``, say): the grader scores
+    groups, not cases, so ten cases of one edge case weigh what one does
+    (``rlcourse.grading.scoring``). Empty: the case is a group of its own (its ``name``).
+    """
 
     name: str
     inputs: dict[str, Plain]
     hint: str = ""
+    group: str = ""
+
+    @property
+    def group_key(self) -> str:
+        """The group the grader counts this case in: ``group``, else ``name``."""
+        return self.group or self.name
+
+
+COMPUTED, LOGGED = "computed", "logged"
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """What a ``compare`` may return instead of a plain message, to say which part is wrong.
+
+    ``part="logged"``: only what the update logs (its returned metrics) is wrong, what it
+    computes (the step, the parameters) is right; a plain ``str`` is ``part="computed"``. The
+    grader charges a logged-only failure against the exercise's ``logged_share`` only.
+    """
+
+    message: str
+    part: str = COMPUTED
+
+    def __post_init__(self) -> None:
+        if self.part not in (COMPUTED, LOGGED):
+            raise ValueError(f"part must be {COMPUTED!r} or {LOGGED!r}, got {self.part!r}")
+
+    def __str__(self) -> str:
+        return self.message
+
+
+def diagnosis_parts(diagnosis: str | Diagnosis | None) -> tuple[str | None, str]:
+    """``(message or None, part)`` of what a ``compare`` returned."""
+    if diagnosis is None:
+        return None, COMPUTED
+    if isinstance(diagnosis, Diagnosis):
+        return diagnosis.message, diagnosis.part
+    return str(diagnosis), COMPUTED
+
+
+MAX_LOGGED_SHARE = 1 / 3
 
 
 @dataclass(frozen=True)
@@ -40,18 +86,29 @@ class Exercise:
         reference: the package's implementation, the single source of truth.
         call: ``call(fn, inputs) -> plain output``: builds the arguments from plain inputs,
             calls ``fn`` and turns what it returns (and any gradients) into plain data.
-        compare: ``compare(case, expected, got) -> None`` when they agree, else the diagnosis.
+        compare: ``compare(case, expected, got) -> None`` when they agree, else the diagnosis:
+            a ``str`` (what it computes is wrong), or ``Diagnosis(message, part="logged")``
+            when only what it logs is wrong.
         cases: the fixed cases of the visible check.
         random_cases: ``random_cases(rng)``: fresh cases drawn when grading.
+        logged_share: the share of the points that what the function logs is worth (an
+            update's returned metrics), at most ``MAX_LOGGED_SHARE``; 0: no logged part (a
+            ``Diagnosis(part="logged")`` then counts as a wrong computation).
     """
 
     name: str
     lesson: str
     reference: Callable[..., Any]
     call: Callable[[Callable[..., Any], dict[str, Plain]], Plain]
-    compare: Callable[[Case, Plain, Plain], str | None]
+    compare: Callable[[Case, Plain, Plain], str | Diagnosis | None]
     cases: Callable[[], list[Case]]
     random_cases: Callable[[np.random.Generator], list[Case]]
+    logged_share: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.logged_share <= MAX_LOGGED_SHARE + 1e-12:
+            raise ValueError(f"{self.name}: logged_share must lie in [0, 1/3], got "
+                             f"{self.logged_share}")
 
 
 class WrongOutput(Exception):

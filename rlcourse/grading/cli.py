@@ -30,8 +30,10 @@ def register_commands(subparsers: argparse._SubParsersAction) -> None:
     grade = subparsers.add_parser(
         "grade", help="grade submitted notebooks in a sandbox",
         description="Run each submitted notebook in a bubblewrap sandbox and grade its "
-                    "functions; writes DIR/grades.csv and DIR/feedback/STUDENT.md. "
-                    "`rlcourse grade --check-sandbox` says whether the sandbox works here.")
+                    "functions; writes DIR/grades.csv, DIR/feedback/STUDENT.md and "
+                    "DIR/summary.md. A stopped batch resumes with the same command (DIR/.partial "
+                    "holds what was graded). `rlcourse grade --check-sandbox` says whether the "
+                    "sandbox works here.")
     grade.add_argument("submissions", nargs="*", type=Path, metavar="SUBMISSION",
                        help="a notebook (student = file stem) or a folder of notebooks "
                             "(student = folder name)")
@@ -40,9 +42,17 @@ def register_commands(subparsers: argparse._SubParsersAction) -> None:
     grade.add_argument("--timeout", type=float, default=120.0, metavar="SECONDS",
                        help="wall-clock limit per notebook (default: %(default)s)")
     grade.add_argument("--jobs", type=int, default=1, metavar="N",
-                       help="notebooks graded at once (default: %(default)s)")
+                       help="notebooks graded at once; with --backend ray and no --address, "
+                            "the local Ray instance's CPUs (default: %(default)s)")
     grade.add_argument("--seed", type=int, default=None, metavar="N",
-                       help="seed of the random cases (default: a fresh one)")
+                       help="seed of the random cases (default: the release's fixed seed, "
+                            "rlcourse.grading.grade.RELEASE_SEED)")
+    grade.add_argument("--backend", choices=("local", "ray"), default="local",
+                       help="local (default): sandboxes on this machine; ray: each notebook "
+                            "a Ray task, sandboxed on its worker")
+    grade.add_argument("--address", default=None, metavar="HOST:PORT",
+                       help="the Ray cluster to join (--backend ray; default: a local "
+                            "instance)")
     grade.add_argument("--solutions", type=Path, default=REPOSITORY_ROOT / "solutions",
                        metavar="DIR", help="solved notebooks, source of the points "
                                            "(default: %(default)s)")
@@ -95,17 +105,22 @@ def run_grade(args: argparse.Namespace) -> int:
             return 1
         print(f"sandbox {args.sandbox} works: {isolation.describe()}")
         return 0
+    if args.address and args.backend != "ray":
+        print("error: --address applies to --backend ray", file=sys.stderr)
+        return 2
     if not args.submissions or args.out is None:
         print("error: give the submissions and --out DIR (or only --check-sandbox)",
               file=sys.stderr)
         return 2
     try:
         rows = grade(args.submissions, args.out, timeout=args.timeout, jobs=args.jobs,
-                     seed=args.seed, solutions_dir=args.solutions, isolation=args.sandbox)
+                     seed=args.seed, solutions_dir=args.solutions, isolation=args.sandbox,
+                     backend=args.backend, address=args.address)
     except SandboxUnavailable as error:
-        print(f"error: cannot sandbox the submissions: {error}", file=sys.stderr)
+        print(f"error: cannot sandbox the submissions: {error} (what was graded is kept in "
+              f"{args.out / '.partial'}: the same command resumes)", file=sys.stderr)
         return 2
-    except (FileNotFoundError, ValueError, PermissionError) as error:
+    except (FileNotFoundError, ValueError, PermissionError, RuntimeError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     totals = [row for row in rows if row.exercise == TOTAL]
@@ -114,5 +129,10 @@ def run_grade(args: argparse.Namespace) -> int:
     for row in totals:
         print(f"{row.student:<{width}}  {row.points:>8.2f}  {row.max_points:>6.2f}  "
               f"{row.lesson or '-'}")
-    print(f"grades: {args.out / 'grades.csv'}, feedback: {args.out / 'feedback'}")
+    summary = (args.out / "summary.md").read_text(encoding="utf-8")
+    print()
+    print(summary.split("\n", 2)[2].rstrip())  # without its title
+    print()
+    print(f"grades: {args.out / 'grades.csv'}, feedback: {args.out / 'feedback'}, summary: "
+          f"{args.out / 'summary.md'}")
     return 0

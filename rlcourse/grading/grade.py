@@ -7,44 +7,78 @@ plus random cases drawn here at grading time. The expected outputs come from the
 implementations, called in this process; the child only ever sends plain JSON data back, and
 only data that has exactly the shape of the expected output can pass. Points per exercise come
 from the instructor's ``solutions/`` notebook (never from the student's copy, whose metadata
-the student controls), with partial credit ``points * passed / total``.
+the student controls); the verdicts of the cases become points by the one rule of
+``rlcourse.grading.scoring`` (``exercise_score``).
 
-Output in ``out_dir``: ``grades.csv`` and ``feedback/<student>.md``.
+The same batch gets the same grade every time: the random cases come from ``seed``
+(``RELEASE_SEED`` unless given), and nothing time- or order-dependent is written. Each graded
+notebook's result is written to ``out_dir/.partial/<key>.json`` as it finishes (the key: the
+submission's path, its content's hash, the seed, its points and the rule's version), and a
+batch started again with the same command reuses them: a stopped batch resumes.
+
+Output in ``out_dir``: ``grades.csv`` (with the ``seed`` used), ``feedback/<student>.md``,
+``summary.md`` (per exercise: mean, spread and the most frequent diagnoses) and ``.partial/``.
 """
 
 from __future__ import annotations
 
 import ast
 import csv
+import hashlib
 import io
 import json
 import os
 import queue
 import re
-import secrets
 import sys
+import threading
 import zlib
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+import rlcourse
 from rlcourse.checkpoints import atomic_write_bytes
 from rlcourse.exercises import all_exercises
-from rlcourse.exercises.spec import Case, Exercise, describe_inputs
+from rlcourse.exercises.spec import Case, Exercise, describe_inputs, diagnosis_parts
 from rlcourse.grading import sandbox
 from rlcourse.grading.sandbox import Isolation, SandboxLimits, SandboxOutcome
 from rlcourse.grading.sandbox_common import parse_cell
+from rlcourse.grading.scoring import (
+    ERROR,
+    FAILED,
+    NOT_IMPLEMENTED,
+    PARTIAL,
+    PASSED,
+    RULE,
+    RULE_VERSION,
+    CaseVerdict,
+    exercise_score,
+)
 from rlcourse.progress import progress_bar
 
-PASSED, PARTIAL, FAILED = "passed", "partial", "failed"
-NOT_IMPLEMENTED, MISSING, ERROR = "not_implemented", "missing", "error"
+__all__ = ["CSV_COLUMNS", "RELEASE_SEED", "TOTAL", "CaseVerdict", "GradeRow", "grade",
+           "identify_lesson", "release_seed", "same_structure"]
+
+MISSING = "missing"
 INVALID_NOTEBOOK, UNKNOWN_LESSON = "invalid_notebook", "unknown_lesson"
 TOTAL = "TOTAL"
-CSV_COLUMNS = ("student", "lesson", "exercise", "points", "max_points", "status", "message")
+CSV_COLUMNS = ("student", "lesson", "exercise", "points", "max_points", "status", "message",
+               "seed")
+BACKENDS = ("local", "ray")
+
+
+def release_seed(version: str = rlcourse.__version__) -> int:
+    """The default seed of the random cases for a course release: ``crc32("rlcourse-<version>")``,
+    so every grading of one release draws the same cases (``--seed`` overrides it)."""
+    return zlib.crc32(f"rlcourse-{version}".encode())
+
+
+RELEASE_SEED = release_seed()
 DEFAULT_SOLUTIONS_DIR = sandbox.PACKAGE_ROOT / "solutions"
 MAX_NOTEBOOK_BYTES = 50 * 2**20
 # A case's own verdict, when the child reported an error for it.
@@ -65,15 +99,6 @@ class GradeRow:
     message: str = ""
 
 
-@dataclass(frozen=True)
-class CaseVerdict:
-    """How one case went, for the feedback file."""
-
-    case: Case
-    status: str
-    message: str
-
-
 @dataclass
 class _NotebookResult:
     student: str
@@ -81,6 +106,20 @@ class _NotebookResult:
     lesson: str
     rows: list[GradeRow]
     verdicts: dict[str, list[CaseVerdict]] = field(default_factory=dict)
+    explanations: dict[str, str] = field(default_factory=dict)
+    source: str = ""  # the submission's path, to order notebooks of the same file name
+
+
+@dataclass
+class _Submission:
+    """A readable notebook of a known lesson, waiting to be graded (or found in ``.partial``)."""
+
+    student: str
+    path: Path
+    data: bytes
+    lesson: str
+    points: dict[str, float]
+    key: str
 
 
 @dataclass
@@ -101,15 +140,17 @@ class _Job:
 def grade(submissions: list[Path], out_dir: Path, timeout: float = 120, jobs: int = 1,
           seed: int | None = None, *, solutions_dir: Path | None = None,
           limits: SandboxLimits | None = None, show_progress: bool | None = None,
-          isolation: str | Isolation = sandbox.BWRAP) -> list[GradeRow]:
+          isolation: str | Isolation = sandbox.BWRAP, backend: str = "local",
+          address: str | None = None) -> list[GradeRow]:
     """Grade ``submissions`` into ``out_dir/grades.csv`` and ``out_dir/feedback/*.md``.
 
     Args:
         submissions: notebooks and folders of notebooks (one folder per student).
         out_dir: where the grades and feedback go (created; the sandboxes do not see it).
         timeout: wall-clock seconds per notebook (its cells and its graded functions).
-        jobs: notebooks graded at once, each in its own sandbox (and uid, as root).
-        seed: seed of the random cases (per student and lesson); None draws a fresh one.
+        jobs: notebooks graded at once, each in its own sandbox (and uid, as root); with
+            ``backend="ray"`` and no ``address``, the CPUs of the local Ray instance.
+        seed: seed of the random cases (per student and lesson); None: ``RELEASE_SEED``.
         solutions_dir: the instructor's solved notebooks, source of each exercise's points
             (default: ``solutions/`` of the repository; 1 point where none is given).
         limits: sandbox resource limits (default ``SandboxLimits()``).
@@ -117,6 +158,10 @@ def grade(submissions: list[Path], out_dir: Path, timeout: float = 120, jobs: in
         isolation: ``"bwrap"`` (the bubblewrap sandbox; ``sandbox.SandboxUnavailable`` when
             it cannot run here), ``"none"`` (resource limits only: trusted code only), or an
             ``Isolation`` from ``sandbox.check_sandbox``.
+        backend: ``"local"`` (threads here) or ``"ray"``: each notebook is a Ray task, graded
+            on a worker in the sandbox ``isolation`` names, checked on that worker (a node
+            where it does not work fails the batch with ``SandboxUnavailable``).
+        address: the Ray cluster to join (``HOST:PORT``); None starts a local instance.
 
     Returns:
         every row of ``grades.csv``: per student, one per graded exercise, then ``TOTAL``.
@@ -130,60 +175,102 @@ def grade(submissions: list[Path], out_dir: Path, timeout: float = 120, jobs: in
         raise ValueError(f"jobs must lie in 1..{sandbox.MAX_JOBS}, got {jobs}")
     if not timeout > 0:
         raise ValueError(f"timeout must be a positive number of seconds, got {timeout}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if address and backend != "ray":
+        raise ValueError("an address applies to the ray backend only")
     out_dir = Path(out_dir)
     limits = limits or SandboxLimits()
-    seed = secrets.randbits(63) if seed is None else seed
+    seed = RELEASE_SEED if seed is None else seed
     solutions_dir = DEFAULT_SOLUTIONS_DIR if solutions_dir is None else Path(solutions_dir)
+    if backend == "ray":
+        kind = isolation.kind if isinstance(isolation, Isolation) else isolation
+        if kind not in sandbox_kinds():
+            raise ValueError(f"sandbox must be one of {', '.join(sandbox_kinds())}, got {kind!r}")
+        feedback_dir = _prepare_out_dir(out_dir)
+        from rlcourse.grading.ray_backend import run_on_ray
+
+        def run_ray(tasks: list[_Submission], done: Callable[[_Submission, str], None]) -> None:
+            run_on_ray([_task_payload(t, seed, timeout, limits) for t in tasks], kind, address,
+                       jobs, lambda index, text: done(tasks[index], text))
+
+        return _grade_all(submissions, out_dir, feedback_dir, seed, solutions_dir,
+                          show_progress, run_ray)
     if not isinstance(isolation, Isolation):
         isolation = sandbox.check_sandbox(isolation)  # refuses before anything is written
     feedback_dir = _prepare_out_dir(out_dir)
     if os.geteuid() == 0:
         sandbox.become_subreaper()  # so the zombies of killed sandboxes can be reaped
     _warn_about(isolation)
-    with sandbox.adopting_orphans():  # so the inits of finished sandboxes can be reaped
-        rows = _grade_all(submissions, out_dir, feedback_dir, timeout, jobs, seed,
-                          solutions_dir, limits, show_progress, isolation)
-    return rows
+    local_isolation = isolation
 
-
-def _grade_all(submissions: list[Path], out_dir: Path, feedback_dir: Path, timeout: float,
-               jobs: int, seed: int, solutions_dir: Path, limits: SandboxLimits,
-               show_progress: bool | None, isolation: Isolation) -> list[GradeRow]:
-    results: list[_NotebookResult] = []
-    pending: list[_Job] = []
-    for student, path in _collect_notebooks(submissions):
-        prepared = _prepare(student, path, seed, solutions_dir)
-        if isinstance(prepared, _Job):
-            pending.append(prepared)
-        else:
-            results.append(prepared)
-
-    slots: queue.Queue[int] = queue.Queue()
-    for slot in range(jobs):
-        slots.put(slot)
-
-    def run(job: _Job) -> _NotebookResult:
-        slot = slots.get()
-        try:
-            outcome = sandbox.run_in_sandbox(
-                job.data, job.path.name, job.lesson,
-                {name: [c.inputs for c in cs] for name, cs in job.cases.items()}, timeout,
-                limits, sandbox.job_uid(slot, isolation), isolation)
-        finally:
+    def run_local(tasks: list[_Submission], done: Callable[[_Submission, str], None]) -> None:
+        slots: queue.Queue[int] = queue.Queue()
+        for slot in range(jobs):
             slots.put(slot)
-        return _score(job, outcome)
+
+        def run(task: _Submission) -> str:
+            slot = slots.get()
+            try:
+                return grade_submission(_task_payload(task, seed, timeout, limits),
+                                        local_isolation, slot)
+            finally:
+                slots.put(slot)
+
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
+            futures = {pool.submit(run, task): task for task in tasks}
+            for future in as_completed(futures):
+                done(futures[future], future.result())
+
+    with sandbox.adopting_orphans():  # so the inits of finished sandboxes can be reaped
+        return _grade_all(submissions, out_dir, feedback_dir, seed, solutions_dir,
+                          show_progress, run_local)
+
+
+def sandbox_kinds() -> tuple[str, ...]:
+    """The sandboxes ``grade`` knows (``--sandbox``)."""
+    return (sandbox.BWRAP, sandbox.NO_SANDBOX)
+
+
+Runner = Callable[[list[_Submission], Callable[[_Submission, str], None]], None]
+
+
+def _grade_all(submissions: list[Path], out_dir: Path, feedback_dir: Path, seed: int,
+               solutions_dir: Path, show_progress: bool | None, runner: Runner) -> list[GradeRow]:
+    results: list[_NotebookResult] = []
+    pending: list[_Submission] = []
+    partial_dir = out_dir / PARTIAL_DIR
+    for student, path in _collect_notebooks(submissions):
+        loaded = _load(student, path, seed, solutions_dir)
+        if isinstance(loaded, _NotebookResult):
+            results.append(loaded)
+            continue
+        reused = _read_partial(partial_dir / f"{loaded.key}.json")
+        if reused is None:
+            pending.append(loaded)
+        else:
+            results.append(reused)
 
     bar = progress_bar(len(pending), desc="grading", enabled=show_progress, unit="notebook")
+
+    def done(task: _Submission, text: str) -> None:
+        # Written as it finishes, and read back from the same text: a resumed batch and an
+        # uninterrupted one assemble exactly the same results.
+        atomic_write_bytes(partial_dir / f"{task.key}.json", text.encode("utf-8"))
+        results.append(result_from_json(text))
+        bar.update(1)
+
     try:
-        with ThreadPoolExecutor(max_workers=jobs) as pool:
-            for future in as_completed([pool.submit(run, job) for job in pending]):
-                results.append(future.result())
-                bar.update(1)
+        runner(pending, done)
     finally:
         bar.close()
 
-    rows, feedback = _assemble(results)
-    _write_outputs(out_dir, feedback_dir, rows, feedback)
+    rows, feedback, kept = _assemble(results)
+    _write_outputs(out_dir, feedback_dir, rows, feedback, seed)
+    from rlcourse.grading.summary import summary_markdown
+
+    atomic_write_bytes(out_dir / "summary.md",
+                       summary_markdown(kept, seed).encode("utf-8"))
     return rows
 
 
@@ -214,11 +301,15 @@ def _warn_about(isolation: Isolation) -> None:
 # Finding notebooks and their lessons
 # --------------------------------------------------------------------------------------------
 
+PARTIAL_DIR = ".partial"
+
+
 def _prepare_out_dir(out_dir: Path) -> Path:
-    """Create ``out_dir`` and ``feedback/`` before any sandbox runs, and refuse a folder that
-    someone else controls (a symlink, or owned by another user) so no write can be redirected."""
+    """Create ``out_dir``, ``feedback/`` and ``.partial/`` before any sandbox runs, and refuse a
+    folder that someone else controls (a symlink, or owned by another user) so no write can be
+    redirected."""
     feedback_dir = out_dir / "feedback"
-    for folder in (out_dir, feedback_dir):
+    for folder in (out_dir, feedback_dir, out_dir / PARTIAL_DIR):
         folder.mkdir(parents=True, exist_ok=True)
         info = folder.lstat()
         if folder.is_symlink() or info.st_uid != os.geteuid():
@@ -243,8 +334,8 @@ def _collect_notebooks(submissions: list[Path]) -> list[tuple[str, Path | None]]
     return pairs
 
 
-def _prepare(student: str, path: Path | None, seed: int,
-             solutions_dir: Path) -> _Job | _NotebookResult:
+def _load(student: str, path: Path | None, seed: int,
+          solutions_dir: Path) -> _Submission | _NotebookResult:
     if path is None:
         return _single_row(student, "", "", INVALID_NOTEBOOK,
                            "the folder contains no .ipynb notebook")
@@ -262,6 +353,20 @@ def _prepare(student: str, path: Path | None, seed: int,
         return _single_row(student, path.name, "", UNKNOWN_LESSON,
                            f"{path.name} matches no lesson with exercises ({lessons}): keep "
                            "the exercise notebook's cells, or its file name")
+    points = exercise_points(lesson, solutions_dir)
+    identity = [str(path.resolve()), student, hashlib.sha256(data).hexdigest(), seed, lesson,
+                points, RULE_VERSION, rlcourse.__version__]
+    key = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:32]
+    return _Submission(student, path, data, lesson, points, key)
+
+
+# The references seed the global random generators (and a diagnosis may rerun them): one at a
+# time in this process, so that every expected output is the same whatever runs beside it.
+_reference_lock = threading.Lock()
+
+
+def _build_job(task: dict[str, Any]) -> _Job:
+    student, lesson, seed = task["student"], task["lesson"], task["seed"]
     exercises = [e for e in all_exercises().values() if e.lesson == lesson]
     rng = np.random.default_rng([seed, zlib.crc32(student.encode()), zlib.crc32(lesson.encode())])
     cases = {e.name: [_plain_case(c) for c in e.cases() + e.random_cases(rng)]
@@ -269,8 +374,61 @@ def _prepare(student: str, path: Path | None, seed: int,
     # The expected outputs are computed here, by the real references, in the grader's process.
     expected = {e.name: [e.call(e.reference, c.inputs) for c in cases[e.name]]
                 for e in exercises}
-    return _Job(student, path, data, lesson, cases, expected,
-                exercise_points(lesson, solutions_dir))
+    return _Job(student, Path(task["file_name"]), task["data"], lesson, cases, expected,
+                task["points"])
+
+
+def _task_payload(task: _Submission, seed: int, timeout: float,
+                  limits: SandboxLimits) -> dict[str, Any]:
+    """What a worker needs to grade one notebook (plain data, for a Ray task as well)."""
+    return {"student": task.student, "file_name": task.path.name, "source": str(task.path),
+            "data": task.data, "lesson": task.lesson, "points": task.points, "seed": seed,
+            "timeout": timeout, "limits": asdict(limits)}
+
+
+def grade_submission(task: dict[str, Any], isolation: Isolation, slot: int) -> str:
+    """Grade one notebook (``_task_payload``) in the sandbox: its cases and expected outputs,
+    the sandboxed run in job slot ``slot``, the scores; the result as JSON text."""
+    with _reference_lock:
+        job = _build_job(task)
+    outcome = sandbox.run_in_sandbox(
+        job.data, job.path.name, job.lesson,
+        {name: [c.inputs for c in cs] for name, cs in job.cases.items()}, task["timeout"],
+        SandboxLimits(**task["limits"]), sandbox.job_uid(slot, isolation), isolation)
+    with _reference_lock:
+        result = _score(job, outcome)
+    result.source = task["source"]
+    return result_to_json(result)
+
+
+def result_to_json(result: _NotebookResult) -> str:
+    """A graded notebook as JSON text (``.partial/<key>.json``)."""
+    return json.dumps({
+        "student": result.student, "file_name": result.file_name, "lesson": result.lesson,
+        "source": result.source, "rows": [asdict(row) for row in result.rows],
+        "verdicts": {name: [{"case": asdict(v.case), "status": v.status, "message": v.message,
+                             "part": v.part} for v in verdicts]
+                     for name, verdicts in result.verdicts.items()},
+        "explanations": result.explanations}, sort_keys=True, allow_nan=True)
+
+
+def result_from_json(text: str) -> _NotebookResult:
+    """The inverse of ``result_to_json``."""
+    data = json.loads(text)
+    return _NotebookResult(
+        data["student"], data["file_name"], data["lesson"],
+        [GradeRow(**row) for row in data["rows"]],
+        {name: [CaseVerdict(Case(**v["case"]), v["status"], v["message"], v["part"])
+                for v in verdicts] for name, verdicts in data["verdicts"].items()},
+        dict(data["explanations"]), data["source"])
+
+
+def _read_partial(path: Path) -> _NotebookResult | None:
+    """A result written by an earlier run of the batch, or None (absent or unreadable)."""
+    try:
+        return result_from_json(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _parse_notebook(data: bytes) -> dict[str, Any]:
@@ -370,7 +528,7 @@ def exercise_points(lesson: str, solutions_dir: Path) -> dict[str, float]:
 
 def _plain_case(case: Case) -> Case:
     # A JSON round trip: what the child receives is exactly what the parent scores against.
-    return Case(case.name, json.loads(json.dumps(case.inputs)), case.hint)
+    return Case(case.name, json.loads(json.dumps(case.inputs)), case.hint, case.group)
 
 
 def _single_row(student: str, file_name: str, lesson: str, status: str,
@@ -387,14 +545,15 @@ def _score(job: _Job, outcome: SandboxOutcome) -> _NotebookResult:
     result = _NotebookResult(job.student, job.path.name, job.lesson, [])
     exercises = all_exercises()
     for name, cases in job.cases.items():
-        row, verdicts = _score_exercise(job, exercises[name], cases, outcome)
+        row, verdicts, explanation = _score_exercise(job, exercises[name], cases, outcome)
         result.rows.append(row)
         result.verdicts[name] = verdicts
+        result.explanations[name] = explanation
     return result
 
 
 def _score_exercise(job: _Job, exercise: Exercise, cases: list[Case],
-                    outcome: SandboxOutcome) -> tuple[GradeRow, list[CaseVerdict]]:
+                    outcome: SandboxOutcome) -> tuple[GradeRow, list[CaseVerdict], str]:
     points = job.points.get(exercise.name, 1.0)
     report = outcome.reports.get(exercise.name, {"missing": False, "cases": {},
                                                  "malformed": None})
@@ -406,29 +565,26 @@ def _score_exercise(job: _Job, exercise: Exercise, cases: list[Case],
     problem = outcome.malformed or report["malformed"]
     if problem:
         return row(ERROR, 0.0, f"the notebook's results were malformed ({problem}): "
-                   "no credit"), []
+                   "no credit"), [], "no points"
     if report["missing"]:
         return row(MISSING, 0.0, f"no function named {exercise.name} was defined (keep the "
-                   "name and the signature of the exercise)"), []
+                   "name and the signature of the exercise)"), [], "no points"
     verdicts = [_judge_case(exercise, case, job.expected[exercise.name][index],
                             report["cases"].get(index), outcome)
                 for index, case in enumerate(cases)]
-    passed = sum(v.status == PASSED for v in verdicts)
-    earned = points * passed / len(cases) if cases else 0.0
+    score = exercise_score(points, verdicts, exercise.logged_share)
     failures = [v for v in verdicts if v.status != PASSED]
     if not failures:
-        return row(PASSED, earned, f"all {len(cases)} cases passed"), verdicts
-    first = failures[0]
-    message = f"{passed} of {len(cases)} cases passed; case '{first.case.name}': {first.message}"
-    if passed:
-        return row(PARTIAL, earned, message), verdicts
-    statuses = {v.status for v in failures}
-    for status in (sandbox.TIMEOUT, sandbox.OUTPUT_LIMIT, sandbox.MEMORY_LIMIT, sandbox.CRASHED,
-                   NOT_IMPLEMENTED, ERROR):
-        if status in statuses:
-            first = next(v for v in failures if v.status == status)
-            return row(status, 0.0, first.message), verdicts
-    return row(FAILED, 0.0, message), verdicts
+        return (row(PASSED, score.earned, f"all {len(cases)} cases passed"), verdicts,
+                score.explanation)
+    first = next((v for v in failures if v.status == score.status), failures[0])
+    if score.status in (PARTIAL, FAILED):
+        passed = sum(v.status == PASSED for v in verdicts)
+        message = (f"{passed} of {len(cases)} cases passed; case '{first.case.name}': "
+                   f"{first.message}")
+    else:
+        message = first.message
+    return row(score.status, score.earned, message), verdicts, score.explanation
 
 
 def _judge_case(exercise: Exercise, case: Case, expected: Any,
@@ -441,16 +597,17 @@ def _judge_case(exercise: Exercise, case: Case, expected: Any,
     if kind != "output":
         return CaseVerdict(case, _CASE_STATUS[kind], _clean(value))
     try:
-        diagnosis = exercise.compare(case, expected, value)
+        diagnosis, part = diagnosis_parts(exercise.compare(case, expected, value))
     except Exception:  # the data came from the sandbox: any shape is possible
         return CaseVerdict(case, FAILED, "the returned data could not be compared "
                            "(wrong structure)")
-    if diagnosis is None and not same_structure(expected, value):
-        # compare() trusts its input; a forged result must match the expected layout exactly.
+    if not same_structure(expected, value):
+        # compare() trusts its input; a forged result must match the expected layout exactly
+        # (and a logged-only diagnosis of a forged result is no credit for its computation).
         return CaseVerdict(case, FAILED, "the returned data do not have the expected structure")
     if diagnosis is None:
         return CaseVerdict(case, PASSED, "")
-    return CaseVerdict(case, FAILED, _clean(diagnosis))
+    return CaseVerdict(case, FAILED, _clean(diagnosis), part)
 
 
 def same_structure(expected: Any, got: Any) -> bool:
@@ -481,14 +638,18 @@ def _clean(text: Any, limit: int = 400) -> str:
 # Assembling and writing the outputs
 # --------------------------------------------------------------------------------------------
 
-def _assemble(results: list[_NotebookResult]) -> tuple[list[GradeRow], dict[str, str]]:
+def _assemble(results: list[_NotebookResult]
+              ) -> tuple[list[GradeRow], dict[str, str], list[_NotebookResult]]:
     by_student: dict[str, list[_NotebookResult]] = {}
     for result in results:
         by_student.setdefault(result.student, []).append(result)
     rows: list[GradeRow] = []
     feedback: dict[str, str] = {}
+    every_kept: list[_NotebookResult] = []
     for student in sorted(by_student):
-        kept = _best_per_lesson(by_student[student])
+        submitted = sorted(by_student[student], key=_order)
+        kept = _best_per_lesson(submitted)
+        every_kept.extend(kept)
         student_rows = [r for result in kept for r in result.rows]
         earned = sum(r.points for r in student_rows)
         possible = sum(r.max_points for r in student_rows)
@@ -496,15 +657,19 @@ def _assemble(results: list[_NotebookResult]) -> tuple[list[GradeRow], dict[str,
         lessons = ";".join(sorted({r.lesson for r in student_rows if r.lesson}))
         total = GradeRow(student, lessons, TOTAL, round(earned, 4), possible, status, "")
         rows.extend(student_rows + [total])
-        feedback[student] = _feedback_text(student, kept, total, by_student[student])
-    return rows, feedback
+        feedback[student] = _feedback_text(student, kept, total, submitted)
+    return rows, feedback, every_kept
+
+
+def _order(result: _NotebookResult) -> tuple[str, str, str]:
+    return result.file_name, result.source, result.lesson
 
 
 def _best_per_lesson(results: list[_NotebookResult]) -> list[_NotebookResult]:
     """One result per lesson (the best scoring notebook); ungraded notebooks are all kept."""
     best: dict[str, _NotebookResult] = {}
     kept: list[_NotebookResult] = []
-    for result in sorted(results, key=lambda r: r.file_name):
+    for result in sorted(results, key=_order):
         if not result.lesson:
             kept.append(result)
             continue
@@ -533,6 +698,9 @@ def _feedback_text(student: str, kept: list[_NotebookResult], total: GradeRow,
                       f"({row.status})", ""]
             verdicts = result.verdicts.get(row.exercise, [])
             failures = [v for v in verdicts if v.status != PASSED]
+            explanation = result.explanations.get(row.exercise)
+            if explanation:
+                lines += [f"Score: {explanation}.", ""]
             if not verdicts:
                 lines += [row.message, ""]
             elif not failures:
@@ -543,13 +711,16 @@ def _feedback_text(student: str, kept: list[_NotebookResult], total: GradeRow,
                 lines += [f"{count}: {failures[0].message}", ""]
             else:
                 lines += _case_lines(failures) + [""]
+    lines += ["---", "", RULE]
     return "\n".join(lines).rstrip() + "\n"
 
 
 def _case_lines(failures: list[CaseVerdict]) -> list[str]:
     lines = []
     for verdict in failures:
-        lines.append(f"- case '{_clean(verdict.case.name)}' ({verdict.status})")
+        part = " in what it logs" if verdict.part != "computed" else ""
+        group = (f", group '{_clean(verdict.case.group)}'" if verdict.case.group else "")
+        lines.append(f"- case '{_clean(verdict.case.name)}' ({verdict.status}{part}{group})")
         lines.append(f"  - input: `{_clean(describe_inputs(verdict.case.inputs), 300)}`")
         lines.append(f"  - {verdict.message}")
         if verdict.case.hint and verdict.status == FAILED:
@@ -567,13 +738,13 @@ def _csv_text(value: str) -> str:
 
 
 def _write_outputs(out_dir: Path, feedback_dir: Path, rows: Iterable[GradeRow],
-                   feedback: dict[str, str]) -> None:
+                   feedback: dict[str, str], seed: int) -> None:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(CSV_COLUMNS)
     for row in rows:
         writer.writerow([_csv_text(row.student), row.lesson, row.exercise, _fmt(row.points),
-                         _fmt(row.max_points), row.status, _csv_text(row.message)])
+                         _fmt(row.max_points), row.status, _csv_text(row.message), seed])
     atomic_write_bytes(out_dir / "grades.csv", buffer.getvalue().encode("utf-8"))
     used: set[str] = set()
     for student, text in feedback.items():
