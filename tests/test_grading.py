@@ -461,7 +461,8 @@ def test_released_notebook_gets_zero_as_not_implemented(batch: dict) -> None:
 def test_one_wrong_exercise_loses_exactly_its_points(batch: dict) -> None:
     result = _by_exercise(batch, "bob")
     assert result["discounted_returns"] == (2.0, "passed")
-    assert result["reinforce_loss"][0] < 3.0
+    # A wrong computation keeps at most a quarter of the points (rlcourse.grading.scoring).
+    assert result["reinforce_loss"][0] <= 3.0 / 4
     assert result[TOTAL] == 2.0 + result["reinforce_loss"][0]
     feedback = (batch["out"] / "feedback" / "bob.md").read_text()
     assert "the loss should be" in feedback and "input:" in feedback
@@ -517,15 +518,22 @@ def test_invalid_and_unknown_notebooks(batch: dict) -> None:
 def test_outputs_are_only_the_graders_and_files_around_are_intact(batch: dict) -> None:
     out = batch["out"]
     students = {r.student for r in batch["rows"]}
-    assert {str(p.relative_to(out)) for p in out.rglob("*")} == (
-        {"grades.csv", "feedback"} | {f"feedback/{s}.md" for s in students})
+    graded = {r.student for r in batch["rows"] if r.lesson and r.exercise != TOTAL}
+    written = {str(p.relative_to(out)) for p in out.rglob("*")}
+    assert {p for p in written if not p.startswith(".partial/")} == (
+        {"grades.csv", "summary.md", "feedback", ".partial"}
+        | {f"feedback/{s}.md" for s in students})
+    # One result per graded notebook (carol's folder and alice are two), nothing else.
+    partials = {p for p in written if p.startswith(".partial/")}
+    assert all(p.endswith(".json") for p in partials) and len(partials) >= len(graded)
     # Every submission and every file around them, checksum by checksum.
     after = {k: v for k, v in _snapshot(batch["root"]).items() if not k.startswith("out/")}
     assert after == batch["before"]
     with open(out / "grades.csv", newline="") as f:
         table = list(csv.DictReader(f))
     assert list(table[0]) == ["student", "lesson", "exercise", "points", "max_points",
-                              "status", "message"]
+                              "status", "message", "seed"]
+    assert {r["seed"] for r in table} == {"7"}
     assert [r for r in table if r["student"] == "alice" and r["exercise"] == TOTAL][0][
         "points"] == "5"
     assert "mallory" not in (out / "grades.csv").read_text()

@@ -34,7 +34,7 @@ import sys
 import threading
 import zlib
 from collections.abc import Callable, Iterable
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import Future, ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -217,10 +217,27 @@ def grade(submissions: list[Path], out_dir: Path, timeout: float = 120, jobs: in
             finally:
                 slots.put(slot)
 
-        with ThreadPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(run, task): task for task in tasks}
+        pool = ThreadPoolExecutor(max_workers=jobs)
+        futures = {pool.submit(run, task): task for task in tasks}
+        handled: set[Future[str]] = set()
+        try:
             for future in as_completed(futures):
+                handled.add(future)
                 done(futures[future], future.result())
+        except BaseException:
+            # Ctrl-C (or a failure): the queued notebooks are dropped, the running ones (their
+            # sandboxes are in their own sessions, out of reach of the terminal's SIGINT) end
+            # within their timeout and are kept, so the same command resumes after them.
+            running = [f for f in futures if f not in handled and not f.cancel()]
+            if running:
+                print(f"rlcourse grade: stopping: finishing the {len(running)} notebooks being "
+                      "graded; the same command resumes the batch", file=sys.stderr)
+            for future in running:
+                if future.exception() is None:
+                    done(futures[future], future.result())
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
     with sandbox.adopting_orphans():  # so the inits of finished sandboxes can be reaped
         return _grade_all(submissions, out_dir, feedback_dir, seed, solutions_dir,
