@@ -117,3 +117,17 @@ def test_diagnoses_are_normalised_for_counting() -> None:
                             "\n  hint:   look at t")
     assert a == b == "G_# should be #, you returned #: are you discounting from t=#?"
     assert normalise_diagnosis("dtype float32 expected") == "dtype float32 expected"
+
+
+def test_the_grader_keeps_a_logged_diagnosis_only_for_a_result_of_the_right_layout() -> None:
+    from rlcourse.grading import grade, sandbox
+
+    exercise = Exercise("update", "00_x", abs, lambda f, i: 0,
+                        lambda c, e, g: Diagnosis("metrics['loss'] is off", part=LOGGED),
+                        lambda: [], lambda r: [], logged_share=1 / 3)
+    case, ok = Case("one", {}), sandbox.SandboxOutcome(sandbox.OK)
+    right_layout = grade._judge_case(exercise, case, {"loss": 1.0}, ("output", {"loss": 2.0}), ok)
+    assert (right_layout.status, right_layout.part) == ("failed", LOGGED)
+    forged = grade._judge_case(exercise, case, {"loss": 1.0}, ("output", {"x": 2.0}), ok)
+    assert (forged.status, forged.part) == ("failed", "computed")
+    assert forged.message == "metrics['loss'] is off"

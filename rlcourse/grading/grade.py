@@ -619,9 +619,12 @@ def _judge_case(exercise: Exercise, case: Case, expected: Any,
         return CaseVerdict(case, FAILED, "the returned data could not be compared "
                            "(wrong structure)")
     if not same_structure(expected, value):
-        # compare() trusts its input; a forged result must match the expected layout exactly
-        # (and a logged-only diagnosis of a forged result is no credit for its computation).
-        return CaseVerdict(case, FAILED, "the returned data do not have the expected structure")
+        # compare() trusts its input; a forged result must match the expected layout exactly,
+        # and a result of another layout is wrong in what it computes, whatever compare says.
+        if diagnosis is None:
+            return CaseVerdict(case, FAILED, "the returned data do not have the expected "
+                               "structure")
+        return CaseVerdict(case, FAILED, _clean(diagnosis))
     if diagnosis is None:
         return CaseVerdict(case, PASSED, "")
     return CaseVerdict(case, FAILED, _clean(diagnosis), part)
