@@ -94,6 +94,11 @@ class Exercise:
         logged_share: the share of the points that what the function logs is worth (an
             update's returned metrics), at most ``MAX_LOGGED_SHARE``; 0: no logged part (a
             ``Diagnosis(part="logged")`` then counts as a wrong computation).
+        graded_with: the building blocks (other exercises of the lesson, by name) that this
+            one calls. The grader runs it with the package's reference implementations bound
+            to those names in the student's notebook, so a mistake in a building block is
+            charged once, on the building block's own exercise; the visible check cell still
+            runs the student's own pieces.
     """
 
     name: str
@@ -104,6 +109,7 @@ class Exercise:
     cases: Callable[[], list[Case]]
     random_cases: Callable[[np.random.Generator], list[Case]]
     logged_share: float = 0.0
+    graded_with: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not 0 <= self.logged_share <= MAX_LOGGED_SHARE + 1e-12:

@@ -71,6 +71,7 @@ def child_main(config_json: str) -> None:
     from rlcourse.exercises.spec import WrongOutput
 
     exercises = exercises_for_lesson(config["lesson"])
+    exercises_by_name = {exercise.name: exercise for exercise in exercises}
     sources = _cells_to_run(config["notebook"])
     _preload_stdlib(sources)
     shell_class = _shell_class()
@@ -106,10 +107,31 @@ def child_main(config_json: str) -> None:
         if not callable(fn):
             send({"type": "missing", "exercise": exercise.name})
             continue
-        for index, inputs in enumerate(cases.get(exercise.name, [])):
-            send(_run_one_case(exercise, fn, inputs, index, WrongOutput))
+        with _reference_building_blocks(shell.user_ns, exercise, exercises_by_name):
+            for index, inputs in enumerate(cases.get(exercise.name, [])):
+                send(_run_one_case(exercise, fn, inputs, index, WrongOutput))
     send({"type": "done"})
     os._exit(0)  # skip atexit handlers and threads the notebook may have registered
+
+
+@contextlib.contextmanager
+def _reference_building_blocks(namespace: dict[str, Any], exercise: Any,
+                               exercises_by_name: dict[str, Any]) -> Any:
+    """While ``exercise`` is graded, bind the reference implementation of each building block
+    it is ``graded_with`` to that name in the notebook's namespace (the student's own are put
+    back afterwards): one mistake, one charge."""
+    saved = {name: namespace[name] for name in exercise.graded_with if name in namespace}
+    try:
+        for name in exercise.graded_with:
+            if name in exercises_by_name:
+                namespace[name] = exercises_by_name[name].reference
+        yield
+    finally:
+        for name in exercise.graded_with:
+            if name in saved:
+                namespace[name] = saved[name]
+            else:
+                namespace.pop(name, None)
 
 
 def _run_one_case(exercise: Any, fn: Any, inputs: dict[str, Any], index: int,
