@@ -49,10 +49,11 @@ def cli(*words, wait=True):
     return subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
 
 
-def kill_after_a_checkpoint(run_dir: Path, args: list[str], min_steps: int) -> int:
-    """Start the training, SIGKILL it once it has saved a state past ``min_steps``; the
-    state's step."""
-    process = cli("train", *args, "--out", str(run_dir), wait=False)
+def kill_after_a_checkpoint(run_dir: Path, args: list[str], min_steps: int,
+                            out: bool = True) -> int:
+    """Start ``rlcourse train ARGS [--out RUN_DIR]``, SIGKILL it once it has saved a state
+    past ``min_steps``; the state's step."""
+    process = cli("train", *args, *(["--out", str(run_dir)] if out else []), wait=False)
     deadline = time.monotonic() + 300
     try:
         while time.monotonic() < deadline:
@@ -208,3 +209,36 @@ def test_shipped_agents_carry_no_resumable_state():
                  if p.name in (STATE_FILE, PREVIOUS_STATE_FILE)
                  or (p.name.startswith("resume-") and p.suffix == ".npz")]
     assert not leftovers
+
+
+def test_a_sweep_resumes_its_unfinished_run_from_its_state(tmp_path):
+    from rlcourse.reproduce.learning_curves import parse_algo_spec, sweep, sweep_request
+
+    spec = "reinforce:total_steps=6000,checkpoint_minutes=0.001,episodes_per_batch=4"
+    label, name, assignments = parse_algo_spec(spec)
+    run_dir = tmp_path / "sweep" / f"{label}-seed0"
+    request = sweep_request(name, "CartPole-v1", 0, run_dir, assignments, quick=False)
+    stopped_at = kill_after_a_checkpoint(run_dir, request.command_line()[2:], 2_000, out=False)
+    messages = []
+    sweep("CartPole-v1", [0], tmp_path / "sweep", algos=[spec], episodes=2, quick=False,
+          log=messages.append)
+    assert any("--resume" in message for message in messages), messages
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["resumes"][0]["at_step"] == stopped_at and config["train_wall_s"] > 0
+
+
+def test_a_retraining_resumes_in_its_work_folder(tmp_path, monkeypatch):
+    from rlcourse.reproduce import retrain
+
+    argv = ["rlcourse", "train", "reinforce", "--env", "CartPole-v1", "--seed", "0",
+            "--total-steps", "6000", "--set", "episodes_per_batch=4", "--set",
+            "checkpoint_minutes=0.001", "--out", "notebooks/agents/x"]
+    monkeypatch.setattr(retrain, "WORK_DIR", tmp_path / "work")
+    work = retrain.work_dir_for(argv)
+    stopped_at = kill_after_a_checkpoint(work / "run", [*argv[2:-2]], 2_000)
+    outcome = retrain.train_in_temp_dir(argv, work_dir=work)
+    assert outcome.returncode == 0, outcome.stderr
+    config = json.loads(outcome.files["config.json"])
+    assert config["resumes"][0]["at_step"] == stopped_at
+    assert not any(name.startswith("resume") for name in outcome.files)
+    assert not work.exists()  # installed runs leave no work folder behind
