@@ -294,7 +294,7 @@ def test_ctrl_c_stops_every_worker_and_returns_what_was_learnt():
         result = train(config, progress=False, callbacks=Callbacks(on_episodes=interrupt))
     finally:
         signal.signal(signal.SIGINT, previous)
-    assert result.interrupted and 2_000 < result.log.steps[-1] < 200_000
+    assert result.interrupted and 2_000 < result.stopped_early_at_step < 200_000
     assert no_workers_left()
     act = a3c.act_fn_from_checkpoint(result.checkpoint(), "CartPole-v1")
     assert act(np.zeros((2, 4), dtype=np.float32)).shape == (2,)

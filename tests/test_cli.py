@@ -24,7 +24,7 @@ def run_dir(tmp_path_factory):
 
 def test_train_writes_a_complete_run_directory(run_dir):
     assert {p.name for p in run_dir.iterdir()} == {"config.json", "metrics.csv", "model.pt",
-                                                   "curve.png", "updates.csv"}
+                                                   "curve.png", "updates.csv", "resume.pt"}
     config = json.loads((run_dir / "config.json").read_text())
     assert config["algo"] == "reinforce" and config["seed"] == 3
     assert config["config"]["hidden_sizes"] == [16]

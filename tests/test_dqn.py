@@ -317,8 +317,12 @@ def test_cli_train_and_evaluate(tmp_path, capsys):
     out = tmp_path / "dqn-cartpole"
     assert main(["train", "dqn", "--env", "CartPole-v1", "--total-steps", "2000", "--out",
                  str(out), "--no-progress"]) == 0
-    assert {p.name for p in out.iterdir()} == {"config.json", "metrics.csv", "model.pt",
-                                               "curve.png", "updates.csv"}
+    # and, where its last step left the environments restorable, its resumable state
+    names = {p.name for p in out.iterdir()}
+    assert {n for n in names if not n.startswith("resume")} == {
+        "config.json", "metrics.csv", "model.pt", "curve.png", "updates.csv"}
+    assert names - {"resume.pt"} - {n for n in names if n.startswith("resume-replay-")} == (
+        names - {n for n in names if n.startswith("resume")})
     config = json.loads((out / "config.json").read_text())
     assert config["algo"] == "dqn"
     assert config["command"].startswith("rlcourse train dqn --env CartPole-v1")

@@ -157,10 +157,17 @@ def test_formatter_puts_ours_beside_the_paper_and_names_the_beaten_cells():
 
 
 def test_the_shipped_agents_and_measurements_stay_under_40_mb():
-    """Issue 14's limit on notebooks/agents/, every file counted (decimal megabytes)."""
+    """Issue 14's limit on notebooks/agents/, every file git keeps counted (decimal megabytes;
+    a run in progress keeps its replay memory beside it, which git ignores)."""
+    import subprocess
+
     from rlcourse.reproduce import AGENTS_DIR
 
-    sizes = {path: path.stat().st_size for path in AGENTS_DIR.rglob("*") if path.is_file()}
+    ignored = set(subprocess.run(
+        ["git", "ls-files", "--others", "--ignored", "--exclude-standard", "."],
+        cwd=AGENTS_DIR, capture_output=True, text=True, check=False).stdout.split())
+    sizes = {path: path.stat().st_size for path in AGENTS_DIR.rglob("*")
+             if path.is_file() and str(path.relative_to(AGENTS_DIR)) not in ignored}
     largest = sorted(sizes, key=sizes.get)[-3:]
     assert sum(sizes.values()) < 40_000_000, (
         f"notebooks/agents holds {sum(sizes.values()):,} bytes; the largest files: "

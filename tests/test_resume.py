@@ -204,10 +204,11 @@ def test_bad_resumes_are_refused_in_one_line_and_change_nothing(tmp_path, finish
 
 
 def test_shipped_agents_carry_no_resumable_state():
+    # Runs still training across sessions live in notebooks/agents/training/, with theirs.
     agents = Path(__file__).parents[1] / "notebooks" / "agents"
-    leftovers = [p for p in agents.rglob("*")
-                 if p.name in (STATE_FILE, PREVIOUS_STATE_FILE)
-                 or (p.name.startswith("resume-") and p.suffix == ".npz")]
+    leftovers = [p for p in agents.rglob("*") if "training" not in p.relative_to(agents).parts
+                 and (p.name in (STATE_FILE, PREVIOUS_STATE_FILE)
+                      or (p.name.startswith("resume-") and p.suffix == ".npz"))]
     assert not leftovers
 
 
