@@ -56,7 +56,20 @@ def test_table_iv_tests_every_shipped_agent_on_the_three_traffic_settings(monkey
     table = table_iv(quick=False)
     assert [c[3] for c in calls if c[0] == "rlcourse/LapRacetrack-v0"][:3] == [0, 3, 8]
     assert all(c[1] == 100 and c[2] == 10_000 for c in calls)
-    assert table["ppo"]["8"] == {"mean": 1.0, "std": 0.0, "episodes": 100}
+    assert table["ppo"]["8"] == {"mean": 1.0, "std": 0.0, "episodes": 100,
+                                 "ci95": [1.0, 1.0]}
+
+
+def test_each_cell_has_the_bootstrap_interval_of_its_mean():
+    import numpy as np
+
+    from rlcourse.reproduce.racetrack import mean_ci95
+
+    returns = np.random.default_rng(0).normal(100.0, 40.0, size=100)
+    low, high = mean_ci95(returns)
+    half_width = 1.96 * returns.std() / np.sqrt(len(returns))
+    assert low < returns.mean() < high and mean_ci95(returns) == [low, high]
+    assert (high - low) / 2 == pytest.approx(half_width, rel=0.15)
 
 
 @pytest.mark.parametrize("algo", ["ppo", "ddpg", "a3c"])

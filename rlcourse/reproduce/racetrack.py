@@ -40,9 +40,10 @@ def table_iv(quick: bool = False, out_dir: Path | None = None,
     """Test every shipped racetrack agent with 0, 3 and 8 other vehicles.
 
     Returns:
-        ``{algo: {"0": {"mean", "std", "episodes"}, "3": ..., "8": ...}, ..., "paper":
-        PAPER_TABLE_IV}`` with one entry per algorithm whose run directory is shipped. With
-        ``out_dir``, also writes ``table_iv.md`` there.
+        ``{algo: {"0": {"mean", "std", "episodes", "ci95"}, "3": ..., "8": ...}, ...,
+        "paper": PAPER_TABLE_IV}`` with one entry per algorithm whose run directory is
+        shipped; ``ci95`` is the percentile bootstrap interval of the mean over the test
+        episodes (``mean_ci95``). With ``out_dir``, also writes ``table_iv.md`` there.
     """
     import rlcourse.envs  # noqa: F401  (registers the racetrack)
     from rlcourse.algos.registry import act_fn_from_checkpoint
@@ -61,15 +62,27 @@ def table_iv(quick: bool = False, out_dir: Path | None = None,
             score = evaluate(act, ENV_ID, episodes, TEST_SEED,
                              env_kwargs={"other_vehicles": vehicles})
             table[algo][str(vehicles)] = {"mean": score.mean, "std": score.std,
-                                          "episodes": score.episodes}
+                                          "episodes": score.episodes,
+                                          "ci95": mean_ci95(score.returns)}
     table["paper"] = {algo: dict(row) for algo, row in PAPER_TABLE_IV.items()}
     if out_dir is not None:
         (Path(out_dir) / "table_iv.md").write_text(format_table(table))
     return table
 
 
+def mean_ci95(returns: Any) -> list[float]:
+    """The 95% percentile bootstrap interval of the mean of ``returns`` (2,000 resamples,
+    seed 0: the same returns give the same interval); a cell is beaten by a margin when its
+    lower end is above the paper's mean."""
+    from rlcourse.statistics import bootstrap_ci
+
+    low, high = bootstrap_ci([list(returns)], "mean", n_resamples=2_000, seed=0)
+    return [float(low), float(high)]
+
+
 def format_table(table: dict[str, Any]) -> str:
-    """Markdown: our mean +- std beside the paper's number, per algorithm and traffic."""
+    """Markdown: our mean +- std and its 95% interval beside the paper's number, per algorithm
+    and traffic."""
     lines = ["| agent | 0 vehicles | 3 vehicles | 8 vehicles |", "|---|---:|---:|---:|"]
     for algo, paper in table["paper"].items():
         ours = table.get(algo)
@@ -79,7 +92,9 @@ def format_table(table: dict[str, Any]) -> str:
                 cells.append(f"- (paper {paper[vehicles]:.0f})")
             else:
                 cell = ours[vehicles]
-                cells.append(f"{cell['mean']:.1f} +- {cell['std']:.1f} "
+                interval = (f" [{cell['ci95'][0]:.1f}, {cell['ci95'][1]:.1f}]"
+                            if "ci95" in cell else "")  # tables stored before it had none
+                cells.append(f"{cell['mean']:.1f} +- {cell['std']:.1f}{interval} "
                              f"(paper {paper[vehicles]:.0f})")
         lines.append(f"| {algo.upper()} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
