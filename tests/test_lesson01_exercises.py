@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from exercise_checking import assert_diagnosed, assert_full_marks, grader_score
 
 from rlcourse.exercises import check, exercises_for_lesson, get_exercise, run_check
 from rlcourse.exercises.check import FAILED, PASSED, format_report
@@ -133,28 +134,15 @@ def test_reparameterized_sample_crash_is_reported(capsys):
     assert "raised RuntimeError" in capsys.readouterr().out
 
 
-# --- every exercise: typical wrong implementations fail with their own diagnosis and lose points
+# --- every exercise: typical wrong implementations fail with their own diagnosis and keep at
+# most a quarter of the points under the grader's scoring rule (tests/exercise_checking.py)
 
-def grader_share(exercise, fn, seeds=(0, 1, 2)):
-    """The share of the grader's points ``fn`` earns: the fixed cases plus random cases, judged
-    by the exercise's own ``compare`` (the grader's partial credit is points * passed / total)."""
-    cases = exercise.cases() + [case for seed in seeds
-                                for case in exercise.random_cases(np.random.default_rng(seed))]
-    results = run_check(exercise, fn, cases)
-    return sum(r.status == PASSED for r in results) / len(cases)
-
-
-def assert_caught(name, fn, diagnosis, case_name=None):
-    """``fn`` fails the visible check with ``diagnosis`` in its report and loses points."""
+@pytest.mark.parametrize("name", EXERCISE_NAMES[:4])
+def test_every_case_has_a_group(name):
     exercise = get_exercise(name)
-    results = run_check(exercise, fn)
-    failures = [r for r in results if r.status != PASSED]
-    assert failures, f"a wrong {name} passed every visible case"
-    report = format_report(exercise, results)
-    assert diagnosis in report, report
-    if case_name is not None:
-        assert failures[0].case.name == case_name, report
-    assert grader_share(exercise, fn) < 1.0
+    cases = exercise.cases() + exercise.random_cases(np.random.default_rng(0))
+    assert all(case.group for case in cases)
+    assert len({case.group for case in cases}) >= 5
 
 
 def _score(x, theta):
@@ -166,41 +154,70 @@ BERNOULLI_MISTAKES = {
     "float64 result": (lambda x, theta: _score(x, theta).double(), "dtype should be float32"),
     "the log-probability instead of its derivative": (
         lambda x, theta: x * math.log(theta) + (1 - x) * math.log(1 - theta),
-        "whose derivative is 1 / theta"),
+        "that is log p(x | theta) itself"),
     "summed over the samples": (lambda x, theta: _score(x, theta).sum(),
                                 "the shape should be (1,)"),
+    "the probability instead of its log's derivative": (
+        lambda x, theta: theta**x * (1 - theta) ** (1 - x),
+        "that is the probability p(x | theta)"),
+    "a failure divided by theta": (lambda x, theta: x / theta - (1 - x) / theta,
+                                   "you divided by theta"),
+    "the failure term forgotten": (lambda x, theta: x / theta, "the (1 - x) term is missing"),
+    "the score with respect to the logit": (lambda x, theta: x - theta,
+                                            "score with respect to the logit"),
 }
 
 
 @pytest.mark.parametrize("mistake", BERNOULLI_MISTAKES)
-def test_bernoulli_score_mistakes_are_caught_and_lose_points(mistake):
+def test_bernoulli_score_mistakes_are_diagnosed(mistake):
     fn, diagnosis = BERNOULLI_MISTAKES[mistake]
-    assert_caught("bernoulli_score", fn, diagnosis)
+    assert_diagnosed("bernoulli_score", fn, diagnosis)
 
 
 def _estimate(terms, ddof=1):
     return terms.mean(0), terms.std(0, correction=ddof) / len(terms) ** 0.5
 
 
+def _terms(f, s, b=0.0):
+    return _products(f, s, b)
+
+
 ESTIMATE_MISTAKES = {
-    "population std": (lambda f, s, b=0.0: _estimate(_products(f, s, b), ddof=0), "N - 1"),
-    "baseline ignored": (lambda f, s, b=0.0: _estimate(_products(f, s, 0.0)),
-                         "subtract the baseline"),
-    "only the estimate": (lambda f, s, b=0.0: _products(f, s, b).mean(0),
+    "population std": (lambda f, s, b=0.0: _estimate(_terms(f, s, b), ddof=0), "N - 1"),
+    "baseline ignored": (lambda f, s, b=0.0: _estimate(_terms(f, s, 0.0)),
+                         "you did not subtract the baseline b = 2.5"),
+    "only the estimate": (lambda f, s, b=0.0: _terms(f, s, b).mean(0),
                           "should return a pair (estimate, standard_error)"),
     "standard deviation instead of standard error": (
-        lambda f, s, b=0.0: (_products(f, s, b).mean(0), _products(f, s, b).std(0)),
-        "standard error = std of those products / sqrt(N)"),
+        lambda f, s, b=0.0: (_terms(f, s, b).mean(0), _terms(f, s, b).std(0)),
+        "that is the std of the products"),
     "averaged over the parameters too": (
-        lambda f, s, b=0.0: tuple(v.mean() for v in _estimate(_products(f, s, b))),
-        "average over the samples (dim 0) only"),
+        lambda f, s, b=0.0: tuple(v.mean() for v in _estimate(_terms(f, s, b))),
+        "you averaged over the parameters too"),
+    "baseline added": (lambda f, s, b=0.0: _estimate(_terms(f, s, -b)),
+                       "you added the baseline"),
+    "baseline subtracted from the product": (
+        lambda f, s, b=0.0: (_terms(f, s, 0.0).mean(0) - b, _estimate(_terms(f, s, b))[1]),
+        "you subtracted b from the product"),
+    "summed over the samples": (
+        lambda f, s, b=0.0: (_terms(f, s, b).sum(0), _estimate(_terms(f, s, b))[1]),
+        "you summed over the samples"),
+    "std divided by N": (
+        lambda f, s, b=0.0: (_terms(f, s, b).mean(0), _terms(f, s, b).std(0) / len(f)),
+        "you divided the std by N"),
+    "variance over N": (
+        lambda f, s, b=0.0: (_terms(f, s, b).mean(0), _terms(f, s, b).var(0) / len(f)),
+        "the squared standard error"),
+    "standard error without the baseline": (
+        lambda f, s, b=0.0: (_terms(f, s, b).mean(0), _estimate(_terms(f, s, 0.0))[1]),
+        "the standard error is that of the products with the baseline"),
 }
 
 
 @pytest.mark.parametrize("mistake", ESTIMATE_MISTAKES)
-def test_score_function_estimate_mistakes_are_caught_and_lose_points(mistake):
+def test_score_function_estimate_mistakes_are_diagnosed(mistake):
     fn, diagnosis = ESTIMATE_MISTAKES[mistake]
-    assert_caught("score_function_estimate", fn, diagnosis)
+    assert_diagnosed("score_function_estimate", fn, diagnosis)
 
 
 SAMPLE_MISTAKES = {
@@ -213,13 +230,45 @@ SAMPLE_MISTAKES = {
     "sigma taken out of the graph with .item()": (
         lambda mu, log_std, eps: mu + math.exp(log_std.reshape(-1)[0].item()) * eps,
         "no gradient reaches log_std"),
+    "log_std taken as the log-variance": (
+        lambda mu, log_std, eps: mu + torch.exp(log_std / 2) * eps,
+        "as if log_std were the log of the variance"),
+    "the mean left out": (lambda mu, log_std, eps: torch.exp(log_std) * eps,
+                          "you did not add the mean"),
+    "exp over the product": (lambda mu, log_std, eps: mu + torch.exp(log_std * eps),
+                             "the exponential applies to log_std alone"),
+    "fresh noise instead of eps": (
+        lambda mu, log_std, eps: mu + torch.exp(log_std) * torch.randn_like(eps),
+        "do not draw new noise"),
+    "the noise subtracted": (lambda mu, log_std, eps: mu - torch.exp(log_std) * eps,
+                             "you subtracted the noise"),
 }
 
 
 @pytest.mark.parametrize("mistake", SAMPLE_MISTAKES)
-def test_reparameterized_sample_mistakes_are_caught_and_lose_points(mistake):
+def test_reparameterized_sample_mistakes_are_diagnosed(mistake):
     fn, diagnosis = SAMPLE_MISTAKES[mistake]
-    assert_caught("reparameterized_sample", fn, diagnosis)
+    assert_diagnosed("reparameterized_sample", fn, diagnosis)
+
+
+def _estimate_by_hand(f_values, scores, baseline=0.0):
+    terms = _products(f_values, scores, baseline)
+    n = terms.shape[0]
+    mean = terms.sum(0) / n
+    return mean, torch.sqrt(((terms - mean) ** 2).sum(0) / (n - 1)) / math.sqrt(n)
+
+
+CORRECT_ALTERNATIVES = [
+    ("bernoulli_score", lambda x, theta: (x - theta) / (theta * (1 - theta))),
+    ("bernoulli_score", lambda x, theta: torch.where(x == 1, 1 / theta, -1 / (1 - theta))),
+    ("score_function_estimate", _estimate_by_hand),
+    ("reparameterized_sample", lambda mu, log_std, eps: torch.addcmul(mu, log_std.exp(), eps)),
+]
+
+
+@pytest.mark.parametrize("name, fn", CORRECT_ALTERNATIVES)
+def test_correct_alternatives_get_full_marks(name, fn):
+    assert_full_marks(name, fn)
 
 
 LOG_2PI = math.log(2 * math.pi)
@@ -261,19 +310,34 @@ GAUSSIAN_MISTAKES = {
     "scores summed over the batch": (
         dict(score_mu=lambda z, sigma, x, mu: (z / sigma).sum(0)),
         "one score per sample and coordinate", None),
+    "log_prob averaged over the coordinates": (
+        dict(log_prob=lambda z, sigma, log_std, x, mu: (-0.5 * z**2 - log_std
+                                                        - 0.5 * LOG_2PI).mean(-1)),
+        "you averaged over the coordinates", None),
+    "score_mu not divided by the variance": (
+        dict(score_mu=lambda z, sigma, x, mu: x - mu), "divide by the variance", None),
+    "score_log_std z - 1": (
+        dict(score_log_std=lambda z, sigma, x, mu: z - 1), "d/dlog_std of -z^2 / 2 is z^2",
+        None),
+    "quadratic term divided by sigma": (
+        dict(log_prob=lambda z, sigma, log_std, x, mu: (-0.5 * (x - mu) ** 2 / sigma - log_std
+                                                        - 0.5 * LOG_2PI).sum(-1)),
+        "not by sigma", None),
 }
 
 
 @pytest.mark.parametrize("mistake", GAUSSIAN_MISTAKES)
 def test_diagonal_gaussian_score_mistakes_are_caught_and_lose_points(mistake):
     flags, diagnosis, case_name = GAUSSIAN_MISTAKES[mistake]
-    assert_caught("diagonal_gaussian_score",
-                  lambda x, mu, log_std: gaussian(x, mu, log_std, **flags), diagnosis, case_name)
+    text = assert_diagnosed("diagonal_gaussian_score",
+                            lambda x, mu, log_std: gaussian(x, mu, log_std, **flags), diagnosis)
+    if case_name is not None:
+        assert f"case '{case_name}'" in text, text
 
 
 def test_diagonal_gaussian_score_is_also_run_inside_gradient_ascent():
     exercise = get_exercise("diagonal_gaussian_score")
-    assert grader_share(exercise, gaussian) == 1.0
+    assert_full_marks("diagonal_gaussian_score", gaussian)
     ascent = [c for c in exercise.cases() if "ascent" in c.inputs]
     assert len(ascent) == 1 and ascent[0].inputs["ascent"]["steps"] == 3
 
@@ -300,6 +364,6 @@ def test_questions_explain_every_wrong_letter_and_grade_it_zero(name):
         assert results[0].status == FAILED
         assert results[0].message.startswith(f"({letter}) is not right: ")
         explanations.add(results[0].message.split(": ", 1)[1])
-        assert grader_share(exercise, lambda letter=letter: letter) == 0.0
+        assert grader_score(name, lambda letter=letter: letter) == 0.0
     assert len(explanations) == len(wrong_letters) >= 3  # each wrong choice its own reason
     assert run_check(exercise, lambda: f" {right.upper()} ")[0].status == PASSED

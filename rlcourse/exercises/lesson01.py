@@ -38,25 +38,57 @@ def _call_bernoulli_score(fn: Callable[..., Any], inputs: dict) -> dict:
     return tensor_to_plain(fn(x, inputs["theta"]), "bernoulli_score(x, theta)")
 
 
+def _bernoulli_mistakes(x: np.ndarray, theta: float) -> list[tuple[np.ndarray, str]]:
+    """What common slips return for these samples, each with its explanation."""
+    return [
+        (x / theta + (1 - x) / (1 - theta),
+         "mind the minus sign: d/dtheta log(1 - theta) = -1 / (1 - theta)"),
+        (x * math.log(theta) + (1 - x) * math.log(1 - theta),
+         "that is log p(x | theta) itself: the score is its derivative with respect to theta"),
+        (theta**x * (1 - theta) ** (1 - x),
+         "that is the probability p(x | theta): the score is d/dtheta of its logarithm"),
+        (x / theta - (1 - x) / theta,
+         "a failure's score is -1 / (1 - theta): you divided by theta"),
+        (x / theta,
+         "a failure (x = 0) has score -1 / (1 - theta), not 0: the (1 - x) term is missing"),
+        (x - theta,
+         "x - theta is the score with respect to the logit log(theta / (1 - theta)); "
+         "differentiate with respect to theta itself, which divides it by theta (1 - theta)"),
+    ]
+
+
 def _compare_bernoulli_score(case: Case, expected: dict, got: dict) -> str | None:
-    return compare_tensors(expected, got, label=lambda i: f"the score of sample {i}")
+    message = compare_tensors(expected, got, label=lambda i: f"the score of sample {i}")
+    if message is None or got["shape"] != expected["shape"]:
+        return message
+    x = np.asarray(case.inputs["x"], dtype=float)
+    want = np.asarray(expected["values"], dtype=float)
+    have = np.asarray(got["values"], dtype=float)
+    for wrong, explanation in _bernoulli_mistakes(x, float(case.inputs["theta"])):
+        if not np.allclose(wrong, want, atol=1e-4) and np.allclose(wrong, have, atol=1e-4):
+            return f"{message} ({explanation})"
+    return message
 
 
 def _bernoulli_score_cases() -> list[Case]:
     return [
         Case("a single success", {"x": [1.0], "theta": 0.25},
-             "log p(1 | theta) = log theta, whose derivative is 1 / theta"),
+             "log p(1 | theta) = log theta, whose derivative is 1 / theta", "a success"),
         Case("a single failure", {"x": [0.0], "theta": 0.25},
              "log p(0 | theta) = log(1 - theta), whose derivative is -1 / (1 - theta): "
-             "mind the minus sign"),
+             "mind the minus sign", "a failure"),
         Case("mixed samples, theta = 0.5", {"x": [0.0, 1.0, 1.0, 0.0], "theta": 0.5},
-             "x / theta - (1 - x) / (1 - theta): +2 for a success and -2 for a failure here"),
+             "x / theta - (1 - x) / (1 - theta): +2 for a success and -2 for a failure here",
+             "successes and failures together"),
         Case("theta near 0", {"x": [1.0, 0.0], "theta": 0.01},
-             "a rare success has a large score (1 / theta = 100), a failure a small one"),
+             "a rare success has a large score (1 / theta = 100), a failure a small one",
+             "theta near 0 and 1"),
         Case("theta near 1", {"x": [1.0, 0.0], "theta": 0.99},
-             "a rare failure has a large negative score: -1 / (1 - theta) = -100"),
+             "a rare failure has a large negative score: -1 / (1 - theta) = -100",
+             "theta near 0 and 1"),
         Case("a 2-D batch of samples", {"x": [[1.0, 0.0, 1.0], [0.0, 0.0, 1.0]], "theta": 0.3},
-             "work elementwise: the result has the shape and dtype (float32) of x"),
+             "work elementwise: the result has the shape and dtype (float32) of x",
+             "batch shapes"),
     ]
 
 
@@ -67,7 +99,7 @@ def _bernoulli_score_random(rng: np.random.Generator) -> list[Case]:
         theta = float(np.round(rng.uniform(0.02, 0.98), 3))
         cases.append(Case(f"random batch of {size} samples, theta = {theta}",
                           {"x": rng.integers(0, 2, size=size).astype(float).tolist(),
-                           "theta": theta}))
+                           "theta": theta}, group="random cases"))
     return cases
 
 
@@ -86,44 +118,109 @@ def _call_score_function_estimate(fn: Callable[..., Any], inputs: dict) -> dict:
             "standard_error": tensor_to_plain(standard_error, "the standard error")}
 
 
-def _compare_score_function_estimate(case: Case, expected: dict, got: dict) -> str | None:
-    message = compare_tensors(expected["estimate"], got["estimate"],
-                              label=lambda i: f"the estimate of gradient entry {i}")
-    if message is not None:
-        return message
-    message = compare_tensors(expected["standard_error"], got["standard_error"],
-                              label=lambda i: f"the standard error of gradient entry {i}")
-    if message is None:
+def _estimate_terms(inputs: dict, baseline: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(f - b)`` as a column where the scores are ``(N, P)``, and the scores."""
+    f = np.asarray(inputs["f_values"], dtype=float)
+    scores = np.asarray(inputs["scores"], dtype=float)
+    weights = f - (inputs["baseline"] if baseline is None else baseline)
+    return (weights[:, None] if scores.ndim == 2 else weights), scores
+
+
+def _estimate_mistakes(inputs: dict) -> list[tuple[np.ndarray, str]]:
+    """What common slips give as the estimate, each with its explanation."""
+    b = float(inputs["baseline"])
+    weights, scores = _estimate_terms(inputs)
+    plain, _ = _estimate_terms(inputs, 0.0)
+    added, _ = _estimate_terms(inputs, -b)
+    return [
+        ((plain * scores).mean(0),
+         f"you did not subtract the baseline b = {b:g}: weight each score by f(x_i) - b"),
+        ((added * scores).mean(0),
+         "you added the baseline: weight each score by f(x_i) - b, not f(x_i) + b"),
+        ((plain * scores).mean(0) - b,
+         "you subtracted b from the product f(x_i) s(x_i): subtract it from f before "
+         "multiplying, (f(x_i) - b) s(x_i)"),
+        ((weights * scores).sum(0),
+         "you summed over the samples: the estimate is the mean over the N samples"),
+    ]
+
+
+def _standard_error_mistakes(inputs: dict) -> list[tuple[np.ndarray, str]]:
+    """What common slips give as the standard error, each with its explanation."""
+    weights, scores = _estimate_terms(inputs)
+    plain, _ = _estimate_terms(inputs, 0.0)
+    terms = weights * scores
+    n = len(terms)
+    std = terms.std(0, ddof=1)
+    return [
+        (terms.std(0, ddof=0) / math.sqrt(n),
+         "that is the std with N in the denominator: use the sample std, torch.std's "
+         "default, which divides by N - 1"),
+        (std, "that is the std of the products: the standard error divides it by sqrt(N)"),
+        (std / n, "you divided the std by N: the standard error divides it by sqrt(N)"),
+        (std**2 / n, "that is the variance over N, the squared standard error: take its "
+                     "square root"),
+        ((plain * scores).std(0, ddof=1) / math.sqrt(n),
+         "the standard error is that of the products with the baseline, (f(x_i) - b) "
+         "s(x_i), the same terms the estimate averages"),
+    ]
+
+
+def _named_slip(expected: dict, got: dict, mistakes: list[tuple[np.ndarray, str]]) -> str | None:
+    want = np.asarray(expected["values"], dtype=float)
+    have = np.asarray(got["values"], dtype=float)
+    if have.shape != want.shape:
         return None
-    # The classic slip: the population std (N in the denominator) instead of the sample std.
-    n = len(case.inputs["f_values"])
-    want = np.asarray(expected["standard_error"]["values"], dtype=float).reshape(-1)
-    have = np.asarray(got["standard_error"]["values"], dtype=float).reshape(-1)
-    if have.shape == want.shape and np.allclose(have, want * math.sqrt((n - 1) / n), atol=1e-5):
-        message += (" (that is the std with N in the denominator: use the sample std, "
-                    "torch.std's default, which divides by N - 1)")
-    return message
+    for wrong, explanation in mistakes:
+        wrong = np.broadcast_to(wrong, want.shape)
+        if not np.allclose(wrong, want, atol=1e-4) and np.allclose(wrong, have, atol=1e-4):
+            return explanation
+    return None
 
 
-def _estimate_case(name: str, f_values: list, scores: list, baseline: float, hint: str) -> Case:
-    return Case(name, {"f_values": f_values, "scores": scores, "baseline": baseline}, hint)
+def _compare_score_function_estimate(case: Case, expected: dict, got: dict) -> str | None:
+    for key, what, mistakes in (
+            ("estimate", "the estimate", _estimate_mistakes),
+            ("standard_error", "the standard error", _standard_error_mistakes)):
+
+        def label(i: int, what: str = what) -> str:
+            return f"{what} of gradient entry {i}"
+
+        message = compare_tensors(expected[key], got[key], label=label)
+        if message is None:
+            continue
+        if got[key]["shape"] == [] and expected[key]["shape"]:
+            return (f"{message} (you averaged over the parameters too: average over the "
+                    "samples, dim 0, only, one value per parameter)")
+        explanation = _named_slip(expected[key], got[key], mistakes(case.inputs))
+        return message if explanation is None else f"{message} ({explanation})"
+    return None
+
+
+def _estimate_case(name: str, f_values: list, scores: list, baseline: float, hint: str,
+                   group: str = "") -> Case:
+    return Case(name, {"f_values": f_values, "scores": scores, "baseline": baseline}, hint,
+                group)
 
 
 def _score_function_estimate_cases() -> list[Case]:
     return [
         _estimate_case("four samples, no baseline", [1.0, 2.0, 3.0, 4.0], [1.0, -1.0, 1.0, -1.0],
                        0.0, "estimate = mean of f(x_i) * s(x_i) = (1 - 2 + 3 - 4) / 4 = -0.5; "
-                       "standard error = std of those products / sqrt(N)"),
+                       "standard error = std of those products / sqrt(N)", "no baseline"),
         _estimate_case("four samples, baseline 2.5", [1.0, 2.0, 3.0, 4.0],
                        [1.0, -1.0, 2.0, 0.5], 2.5,
-                       "subtract the baseline from f before multiplying: (f(x_i) - b) * s(x_i)"),
+                       "subtract the baseline from f before multiplying: (f(x_i) - b) * s(x_i)",
+                       "a baseline"),
         _estimate_case("two samples", [0.5, -1.5], [2.0, 0.5], 0.0,
-                       "with N = 2 the sample std divides by N - 1 = 1"),
+                       "with N = 2 the sample std divides by N - 1 = 1", "N = 2"),
         _estimate_case("two parameters", [1.0, 0.0, 2.0], [[1.0, 0.5], [-1.0, 2.0], [0.5, -1.0]],
                        0.0, "scores has shape (N, P): average over the samples (dim 0) only, "
-                       "returning one estimate and one standard error per parameter, shape (P,)"),
+                       "returning one estimate and one standard error per parameter, shape (P,)",
+                       "batch shapes"),
         _estimate_case("constant f with a perfect baseline", [3.0, 3.0, 3.0], [1.0, -2.0, 0.5],
-                       3.0, "f - b is zero for every sample, so estimate and standard error are 0"),
+                       3.0, "f - b is zero for every sample, so estimate and standard error are 0",
+                       "a perfect baseline"),
     ]
 
 
@@ -136,7 +233,7 @@ def _score_function_estimate_random(rng: np.random.Generator) -> list[Case]:
             f"random batch of {n} samples, scores of shape {shape}",
             np.round(rng.normal(loc=1.0, scale=2.0, size=n), 3).tolist(),
             np.round(rng.normal(size=shape), 3).tolist(),
-            float(np.round(rng.normal(), 3)), ""))
+            float(np.round(rng.normal(), 3)), "", "random cases"))
     return cases
 
 
@@ -148,35 +245,48 @@ def _call_reparameterized_sample(fn: Callable[..., Any], inputs: dict) -> dict:
     eps = torch.tensor(inputs["eps"], dtype=torch.float32)
     x = fn(mu, log_std, eps)
     result = {"x": tensor_to_plain(x, "reparameterized_sample(mu, log_std, eps)"),
-              "mu_grad": None, "log_std_grad": None}
+              "mu_grad": None, "log_std_grad": None, "repeatable": True}
     if x.requires_grad:
         # A nonlinear f, so a wrong chain rule shows up in the gradients.
         (x**2).sum().backward()
         for name, parameter in (("mu_grad", mu), ("log_std_grad", log_std)):
             if parameter.grad is not None:
                 result[name] = tensor_to_plain(parameter.grad)
+    # The same inputs again: a sample that changes drew its own noise instead of using eps.
+    again = fn(mu.detach().clone(), log_std.detach().clone(), eps.clone())
+    result["repeatable"] = bool(isinstance(again, torch.Tensor) and again.shape == x.shape
+                                and torch.equal(again.detach(), x.detach()))
     return result
 
 
-def _sample_mistakes(inputs: dict) -> list[tuple[dict[str, np.ndarray], str]]:
-    """What common slips return (x and the gradients of sum x^2), each with its explanation."""
-    mu, log_std = np.asarray(inputs["mu"], dtype=float), np.asarray(inputs["log_std"], dtype=float)
-    eps = np.asarray(inputs["eps"], dtype=float)
+_SAMPLE_MISTAKES: list[tuple[Callable[..., torch.Tensor], str]] = [
+    (lambda mu, log_std, eps: mu + torch.exp(2 * log_std) * eps,
+     "you scaled the noise by the variance exp(2 log_std): the spread is the standard "
+     "deviation sigma = exp(log_std)"),
+    (lambda mu, log_std, eps: mu + log_std * eps,
+     "you scaled the noise by log_std itself: the spread is sigma = exp(log_std)"),
+    (lambda mu, log_std, eps: mu + torch.exp(0.5 * log_std) * eps,
+     "you took sigma = exp(log_std / 2), as if log_std were the log of the variance: it is "
+     "the log of the standard deviation, sigma = exp(log_std)"),
+    (lambda mu, log_std, eps: torch.exp(log_std) * eps,
+     "you did not add the mean: x = mu + sigma * eps"),
+    (lambda mu, log_std, eps: mu + torch.exp(log_std * eps),
+     "you took exp(log_std * eps): the exponential applies to log_std alone, "
+     "x = mu + exp(log_std) * eps"),
+    (lambda mu, log_std, eps: mu - torch.exp(log_std) * eps,
+     "you subtracted the noise: x = mu + sigma * eps (with the given eps, not -eps)"),
+]
 
-    def outputs(spread: np.ndarray, d_spread: np.ndarray) -> dict[str, np.ndarray]:
-        x = mu + spread * eps
-        # Gradients of sum x^2, summed over the axes broadcasting added to mu and log_std.
-        axes = tuple(range(eps.ndim - mu.ndim))
-        return {"x": x, "mu_grad": (2 * x).sum(axis=axes),
-                "log_std_grad": (2 * x * d_spread * eps).sum(axis=axes)}
 
-    return [
-        (outputs(np.exp(2 * log_std), 2 * np.exp(2 * log_std)),
-         "you scaled the noise by the variance exp(2 log_std): the spread is the standard "
-         "deviation sigma = exp(log_std)"),
-        (outputs(log_std + 0 * mu, np.ones_like(log_std)),
-         "you scaled the noise by log_std itself: the spread is sigma = exp(log_std)"),
-    ]
+def _same_outputs(a: dict, b: dict) -> bool:
+    for key in ("x", "mu_grad", "log_std_grad"):
+        if (a[key] is None) != (b[key] is None):
+            return False
+        if a[key] is not None and (a[key]["shape"] != b[key]["shape"] or not np.allclose(
+                np.asarray(a[key]["values"], dtype=float),
+                np.asarray(b[key]["values"], dtype=float), atol=1e-4)):
+            return False
+    return True
 
 
 def _compare_reparameterized_sample(case: Case, expected: dict, got: dict) -> str | None:
@@ -184,8 +294,10 @@ def _compare_reparameterized_sample(case: Case, expected: dict, got: dict) -> st
     if message is None:
         for key, name in (("mu_grad", "mu"), ("log_std_grad", "log_std")):
             if got[key] is None:
-                return (f"no gradient reaches {name}: build x from mu and log_std with torch "
-                        "operations (no .detach(), .item() or torch.tensor(...) on them)")
+                message = (f"no gradient reaches {name}: build x from mu and log_std with "
+                           "torch operations (no .detach(), .item() or torch.tensor(...) on "
+                           "them)")
+                break
 
             def grad_label(i: int, name: str = name) -> str:
                 return f"d sum(x^2) / d {name}[{i}]"
@@ -195,33 +307,41 @@ def _compare_reparameterized_sample(case: Case, expected: dict, got: dict) -> st
                 break
     if message is None or got["x"]["shape"] != expected["x"]["shape"]:
         return message
-    for wrong, explanation in _sample_mistakes(case.inputs):
-        matches = all(got[key] is None or (
-            np.shape(got[key]["values"]) == wrong[key].shape
-            and np.allclose(np.asarray(got[key]["values"], dtype=float), wrong[key], atol=1e-4))
-            for key in ("x", "mu_grad", "log_std_grad"))
-        if matches:
+    if message.startswith("no gradient"):
+        message = message.split(" (no .detach()")[0]
+        if all(got[key] is None for key in ("mu_grad", "log_std_grad")):
+            return f"{message} (no .detach(), .item() or torch.tensor(...) on them)"
+    if not got["repeatable"]:
+        return (f"{message} (called twice with the same eps, your function returned other "
+                "samples: use the eps you are given, do not draw new noise)")
+    for wrong, explanation in _SAMPLE_MISTAKES:
+        slip = _call_reparameterized_sample(wrong, case.inputs)
+        if not _same_outputs(slip, expected) and _same_outputs(slip, got):
             return f"{message} ({explanation})"
+    if message.startswith("no gradient"):
+        return f"{message} (no .detach(), .item() or torch.tensor(...) on them)"
     return message
 
 
-def _sample_case(name: str, mu: Any, log_std: Any, eps: list, hint: str) -> Case:
-    return Case(name, {"mu": mu, "log_std": log_std, "eps": eps}, hint)
+def _sample_case(name: str, mu: Any, log_std: Any, eps: list, hint: str, group: str = "") -> Case:
+    return Case(name, {"mu": mu, "log_std": log_std, "eps": eps}, hint, group)
 
 
 def _reparameterized_sample_cases() -> list[Case]:
     return [
         _sample_case("standard normal", 0.0, 0.0, [-1.0, 0.0, 2.0],
-                     "with mu = 0 and log_std = 0 (sigma = 1), x is eps itself"),
+                     "with mu = 0 and log_std = 0 (sigma = 1), x is eps itself", "standard normal"),
         _sample_case("shifted mean", 2.0, 0.0, [-1.0, 0.0, 2.0],
-                     "x = mu + sigma * eps: add the mean"),
+                     "x = mu + sigma * eps: add the mean", "shifted mean"),
         _sample_case("sigma = e^0.5", 1.0, 0.5, [-1.0, 0.5, 1.5],
-                     "the spread is sigma = exp(log_std), not log_std itself"),
+                     "the spread is sigma = exp(log_std), not log_std itself",
+                     "sigma = exp(log_std)"),
         _sample_case("negative log-std", -1.0, -2.0, [0.3, -0.7],
-                     "a negative log_std means sigma = exp(log_std) < 1, never a negative sigma"),
+                     "a negative log_std means sigma = exp(log_std) < 1, never a negative sigma",
+                     "sigma = exp(log_std)"),
         _sample_case("two coordinates", [0.0, 1.0], [0.0, -1.0], [[1.0, -1.0], [0.5, 2.0]],
                      "mu and log_std have shape (P,) and eps (N, P): let broadcasting pair "
-                     "column j of eps with mu[j] and log_std[j]"),
+                     "column j of eps with mu[j] and log_std[j]", "batch shapes"),
     ]
 
 
@@ -237,7 +357,8 @@ def _reparameterized_sample_random(rng: np.random.Generator) -> list[Case]:
             mu = np.round(rng.normal(size=p), 3).tolist()
             log_std = np.round(rng.uniform(-2, 1, size=p), 3).tolist()
             eps = np.round(rng.normal(size=(n, p)), 3).tolist()
-        cases.append(_sample_case(f"random noise of {n} samples", mu, log_std, eps, ""))
+        cases.append(_sample_case(f"random noise of {n} samples", mu, log_std, eps, "",
+                                  "random cases"))
     return cases
 
 
@@ -377,41 +498,44 @@ def _compare_diagonal_gaussian_score(case: Case, expected: dict, got: dict) -> s
     return None
 
 
-def _gaussian_case(name: str, x: list, mu: list, log_std: list, hint: str) -> Case:
-    return Case(name, {"x": x, "mu": mu, "log_std": log_std}, hint)
+def _gaussian_case(name: str, x: list, mu: list, log_std: list, hint: str,
+                   group: str = "") -> Case:
+    return Case(name, {"x": x, "mu": mu, "log_std": log_std}, hint, group)
 
 
 def _ascent_case(name: str, seed: int, mu: list, log_std: list, target: list,
                  hint: str = "") -> Case:
     return Case(name, {"ascent": {"seed": seed, "steps": 3, "lr": 0.05, "samples": 16,
-                                  "mu": mu, "log_std": log_std, "target": target}}, hint)
+                                  "mu": mu, "log_std": log_std, "target": target}}, hint,
+                "gradient ascent with your scores")
 
 
 def _diagonal_gaussian_score_cases() -> list[Case]:
     return [
         _gaussian_case("one coordinate, standard normal", [[0.0], [1.0], [-2.0]], [0.0], [0.0],
                        "with mu = 0 and sigma = 1: log p = -x^2 / 2 - log(2 pi) / 2, "
-                       "score_mu = x, score_log_std = x^2 - 1"),
+                       "score_mu = x, score_log_std = x^2 - 1", "standard normal"),
         _gaussian_case("a sample at the mean", [[1.5, -0.5]], [1.5, -0.5], [0.3, -0.2],
                        "at x = mu, z = 0: score_mu is 0 and score_log_std is -1 in every "
-                       "coordinate"),
+                       "coordinate", "a sample at the mean"),
         _gaussian_case("shifted mean", [[2.0], [0.0]], [1.5], [0.0],
-                       "standardise first: z = (x - mu) / sigma"),
+                       "standardise first: z = (x - mu) / sigma", "shifted mean"),
         _gaussian_case("sigma = e^0.5", [[1.0], [-1.0], [3.0]], [0.5], [0.5],
                        "sigma = exp(log_std); score_mu = (x - mu) / sigma^2, score_log_std = "
-                       "z^2 - 1"),
+                       "z^2 - 1", "sigma = exp(log_std)"),
         _gaussian_case("negative log-std, sigma < 1", [[0.2], [-0.4]], [0.0], [-1.0],
                        "log p contains -log sigma = +1 here: a narrow density is high near "
-                       "its mean"),
+                       "its mean", "sigma = exp(log_std)"),
         _gaussian_case("three coordinates", [[0.5, -1.0, 2.0], [1.0, 0.0, -0.5]],
                        [0.0, 0.5, 1.0], [0.0, -0.5, 0.4],
                        "the coordinates are independent: log p is the sum of the three "
-                       "coordinates' log-densities; the scores are per coordinate, shape (N, 3)"),
+                       "coordinates' log-densities; the scores are per coordinate, shape (N, 3)",
+                       "batch shapes"),
         _gaussian_case("a mean for every sample, as a policy network outputs",
                        [[0.0, 1.0], [2.0, -1.0], [0.5, 0.5]],
                        [[0.1, 0.9], [1.0, 0.0], [0.5, -0.5]], [-0.3, 0.2],
                        "mu has shape (N, D): pair row i of x with row i of mu (broadcasting "
-                       "does it)"),
+                       "does it)", "batch shapes"),
         _ascent_case("3 steps of score-function gradient ascent with your scores", 0,
                      [0.0, 0.0], [0.0, 0.0], [1.0, -2.0],
                      "the ascent moves mu and log_std by lr times the mean of "
@@ -429,7 +553,7 @@ def _diagonal_gaussian_score_random(rng: np.random.Generator) -> list[Case]:
             f"random {n} samples of {d} coordinates",
             np.round(rng.normal(scale=2.0, size=(n, d)), 3).tolist(),
             np.round(rng.normal(size=mu_shape), 3).tolist(),
-            np.round(rng.uniform(-2.0, 1.0, size=std_shape), 3).tolist(), ""))
+            np.round(rng.uniform(-2.0, 1.0, size=std_shape), 3).tolist(), "", "random cases"))
     for _ in range(2):
         d = int(rng.integers(1, 4))
         cases.append(_ascent_case(
