@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from exercise_checking import assert_diagnosed, assert_full_marks, grader_score, report
 
 from rlcourse.exercises import check, exercises_for_lesson, get_exercise, run_check
 from rlcourse.exercises.check import ERROR, FAILED, NOT_IMPLEMENTED, PASSED, format_report
@@ -93,26 +94,30 @@ def test_not_implemented_wrong_type_and_exception_get_their_own_messages():
 
 # --- every exercise: typical wrong implementations fail with their own diagnosis and lose points
 
-def grader_share(exercise, fn, seeds=(0, 1, 2)):
-    """The share of the grader's points ``fn`` earns: the fixed cases plus random cases, judged
-    by the exercise's own ``compare`` (the grader's partial credit is points * passed / total)."""
-    cases = exercise.cases() + [case for seed in seeds
-                                for case in exercise.random_cases(np.random.default_rng(seed))]
-    results = run_check(exercise, fn, cases)
-    return sum(r.status == PASSED for r in results) / len(cases)
-
-
 def assert_caught(name, fn, diagnosis, case_name=None):
-    """``fn`` fails the visible check with ``diagnosis`` in its report and loses points."""
-    exercise = get_exercise(name)
-    results = run_check(exercise, fn)
-    failures = [r for r in results if r.status != PASSED]
-    assert failures, f"a wrong {name} passed every visible case"
-    report = format_report(exercise, results)
-    assert diagnosis in report, report
+    """``fn`` fails the visible check with ``diagnosis`` (first on ``case_name``, when given)
+    and keeps at most a quarter of the points under the grader's scoring rule."""
+    text = assert_diagnosed(name, fn, diagnosis)
     if case_name is not None:
-        assert failures[0].case.name == case_name, report
-    assert grader_share(exercise, fn) < 1.0
+        assert f"case '{case_name}' failed" in text, text
+
+
+@pytest.mark.parametrize("name", ["n_step_return", "n_step_td_prediction"])
+def test_every_case_has_a_group(name):
+    exercise = get_exercise(name)
+    cases = exercise.cases() + exercise.random_cases(np.random.default_rng(0))
+    assert all(case.group for case in cases)
+    assert {"n = 1", "n larger than the episode", "gamma 0 and 1",
+            "termination inside the window", "truncation", "random cases"} <= {
+        case.group for case in cases}
+
+
+def test_n_step_return_cases_include_the_edge_cases():
+    cases = get_exercise("n_step_return").cases()
+    assert {0.0, 1.0} <= {case.inputs["gamma"] for case in cases}
+    assert any(np.shape(case.inputs["rewards"])[-1] == 1 for case in cases)
+    assert any(case.inputs["terminated"] is True for case in cases)
+    assert any(np.ndim(case.inputs["rewards"]) == 2 for case in cases)
 
 
 def test_the_window_length_from_the_batch_axis_is_diagnosed():
@@ -142,7 +147,24 @@ N_STEP_RETURN_MISTAKES = {
     "sums the whole batch": (
         lambda r, v, g, d: (discounted_sum(r, g)
                             + torch.where(d, 0.0, g ** r.shape[-1] * v)).sum(),
-        "shape should be (2,)"),
+        "you added up the windows too"),
+    "bootstrap one power too many": (
+        lambda r, v, g, d: discounted_sum(r, g)
+        + torch.where(d, 0.0, g ** (r.shape[-1] + 1) * v),
+        "discounted by gamma^(n+1)"),
+    "bootstrap discounted by gamma only": (
+        lambda r, v, g, d: discounted_sum(r, g) + torch.where(d, 0.0, g * v),
+        "discounted by gamma only"),
+    "rewards not discounted": (
+        lambda r, v, g, d: r.sum(-1) + torch.where(d, 0.0, g ** r.shape[-1] * v),
+        "the rewards are not discounted"),
+    "terminated flag reversed": (
+        lambda r, v, g, d: discounted_sum(r, g) + torch.where(d, g ** r.shape[-1] * v, 0.0),
+        "the terminated flag is the wrong way round"),
+    "discounts backwards": (
+        lambda r, v, g, d: (r * g ** torch.arange(r.shape[-1] - 1, -1, -1, dtype=r.dtype)
+                            ).sum(-1) + torch.where(d, 0.0, g ** r.shape[-1] * v),
+        "the discounts run backwards"),
 }
 
 
@@ -173,9 +195,48 @@ def book_td(values, episodes, n, alpha, gamma, *, bootstrap_if=None, tail=True, 
     return values
 
 
-def test_the_student_style_loop_is_right():
-    exercise = get_exercise("n_step_td_prediction")
-    assert grader_share(exercise, book_td) == 1.0
+def backward_return(rewards, next_value, gamma, terminated):
+    """The n-step return accumulated backwards, G = r + gamma G, a student's alternative."""
+    g = torch.where(terminated, torch.zeros_like(next_value), next_value).to(rewards.dtype)
+    for k in range(rewards.shape[-1] - 1, -1, -1):
+        g = rewards[..., k] + gamma * g
+    return g
+
+
+@pytest.mark.parametrize("name, fn", [("n_step_return", backward_return),
+                                      ("n_step_td_prediction", book_td)])
+def test_correct_alternatives_get_full_marks(name, fn):
+    assert_full_marks(name, fn)
+
+
+NOTEBOOK = """
+import torch
+
+def n_step_return(rewards, next_value, gamma, terminated):  # always bootstraps: wrong
+    h = rewards.shape[-1]
+    return (rewards * gamma ** torch.arange(h, dtype=rewards.dtype)).sum(-1) + gamma**h * next_value
+
+def n_step_td_prediction(values, episodes, n, alpha, gamma):  # right, on top of n_step_return
+    for states, rewards, terminated, truncated in episodes:
+        big_t = len(rewards)
+        for u in range(big_t):
+            h = min(u + n, big_t)
+            g = n_step_return(torch.tensor(rewards[u:h], dtype=torch.float64), values[states[h]],
+                              gamma, torch.tensor(h == big_t and terminated))
+            values[states[u]] += alpha * (g - values[states[u]])
+    return values
+"""
+
+
+def test_a_wrong_n_step_return_is_charged_once_on_its_own_exercise():
+    namespace = {}
+    exec(compile(NOTEBOOK, "notebook", "exec"), namespace)  # noqa: S102  (a student's cells)
+    learner = namespace["n_step_td_prediction"]
+    assert get_exercise("n_step_td_prediction").graded_with == ("n_step_return",)
+    assert report("n_step_td_prediction", learner).startswith("✗")  # the visible check
+    assert grader_score("n_step_td_prediction", learner) == 1.0
+    assert grader_score("n_step_return", namespace["n_step_return"]) <= 0.25
+    assert namespace["n_step_return"] is not get_exercise("n_step_return").reference
 
 
 TD_MISTAKES = {
@@ -251,7 +312,7 @@ def test_questions_explain_every_wrong_letter_and_grade_it_zero(name):
         assert results[0].status == FAILED
         assert results[0].message.startswith(f"({letter}) is not right: ")
         explanations.add(results[0].message.split(": ", 1)[1])
-        assert grader_share(exercise, lambda letter=letter: letter) == 0.0
+        assert grader_score(name, lambda letter=letter: letter) == 0.0
     assert len(explanations) == len(wrong_letters) >= 3  # each wrong choice its own reason
     assert run_check(exercise, lambda: f" {right.upper()} ")[0].status == PASSED
     assert "should return one of the letters" in run_check(exercise, lambda: "e")[0].message

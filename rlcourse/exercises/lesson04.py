@@ -21,11 +21,29 @@ LESSON = "04_n_step_td"
 # --- n_step_return(rewards, next_value, gamma, terminated) -> G ----------------------------------
 
 def _call_n_step_return(fn: Callable[..., Any], inputs: dict) -> dict:
+    """The return ``G``, and ``flag``: "reversed" when ``fn`` with every terminated flag
+    flipped gives the right answer and vice versa (on one window that mistake looks like
+    never, or always, bootstrapping: the probe tells them apart)."""
     rewards = torch.tensor(inputs["rewards"], dtype=torch.float32)
     next_value = torch.tensor(inputs["next_value"], dtype=torch.float32)
     terminated = torch.tensor(inputs["terminated"], dtype=torch.bool)
-    return tensor_to_plain(fn(rewards, next_value, inputs["gamma"], terminated),
-                           "n_step_return(rewards, next_value, gamma, terminated)")
+    got = tensor_to_plain(fn(rewards.clone(), next_value.clone(), inputs["gamma"], terminated),
+                          "n_step_return(rewards, next_value, gamma, terminated)")
+    flag = ""
+    try:
+        flipped = fn(rewards.clone(), next_value.clone(), inputs["gamma"], ~terminated)
+        right, right_flipped = (n_step_return(rewards, next_value, inputs["gamma"], t)
+                                for t in (terminated, ~terminated))
+        have, have_flipped = (torch.as_tensor(v, dtype=torch.float64).detach().reshape(-1)
+                              for v in (got["values"], flipped))
+        if (not torch.allclose(right, right_flipped)
+                and have.shape == have_flipped.shape == right.reshape(-1).shape
+                and torch.allclose(have, right_flipped.double().reshape(-1), atol=1e-4)
+                and torch.allclose(have_flipped, right.double().reshape(-1), atol=1e-4)):
+            flag = "reversed"
+    except Exception:  # noqa: BLE001  (only a probe for the diagnosis)
+        flag = ""
+    return {"G": got, "flag": flag}
 
 
 def _typical_mistakes(inputs: dict) -> list[tuple[np.ndarray, str]]:
@@ -61,16 +79,30 @@ def _typical_mistakes(inputs: dict) -> list[tuple[np.ndarray, str]]:
          "the bootstrap term is discounted by gamma^(n+1): after n rewards it is gamma^n"),
         (rewards.sum(-1) + np.where(alive, gamma**window * next_value, 0.0),
          "the rewards are not discounted: r_{t+k} gets gamma^k"),
+        ((rewards * gamma ** (window - 1 - powers)).sum(-1)
+         + np.where(alive, gamma**window * next_value, 0.0),
+         "the discounts run backwards: the first reward r_t gets gamma^0 = 1 and the last, "
+         "r_{t+h-1}, gets gamma^(h-1)"),
     ]
 
 
 def _compare_n_step_return(case: Case, expected: dict, got: dict) -> str | None:
+    flag = got["flag"]
+    expected, got = expected["G"], got["G"]
+
     def label(i: int) -> str:
         return "G" if not expected["shape"] else f"G of window {i}"
 
     message = compare_tensors(expected, got, label=label)
+    if message is not None and got["shape"] == [] and expected["shape"]:
+        return (f"{message} (you added up the windows too: one return per window, summed "
+                "along the last axis only)")
     if message is None or got["shape"] != expected["shape"]:
         return message
+    if flag == "reversed":
+        return (f"{message} (the terminated flag is the wrong way round: with every flag "
+                "flipped your function gives the right returns; bootstrap where the window "
+                "did NOT terminate, drop the bootstrap where it did)")
     want = np.asarray(expected["values"], dtype=float)
     have = np.asarray(got["values"], dtype=float)
     for wrong, explanation in _typical_mistakes(case.inputs):
@@ -81,37 +113,47 @@ def _compare_n_step_return(case: Case, expected: dict, got: dict) -> str | None:
 
 
 def _case(name: str, rewards: list, next_value: Any, gamma: float, terminated: Any,
-          hint: str) -> Case:
+          hint: str, group: str = "") -> Case:
     return Case(name, {"rewards": rewards, "next_value": next_value, "gamma": gamma,
-                       "terminated": terminated}, hint)
+                       "terminated": terminated}, hint, group)
 
 
 def _n_step_return_cases() -> list[Case]:
     return [
         _case("n = 1 is the TD(0) target", [0.5], 2.0, 0.9, False,
-              "one reward and the discounted next value: r_t + gamma V(s_{t+1})"),
-        _case("three rewards, then bootstrap", [1.0, 0.0, 2.0], 4.0, 0.5, False,
-              "1 + 0.5 * 0 + 0.25 * 2 + 0.125 * 4: the bootstrap gets gamma^n with n = 3"),
+              "one reward and the discounted next value: r_t + gamma V(s_{t+1})",
+              "n = 1"),
+        _case("three rewards, then bootstrap", [1.0, 0.0, 2.0], 8.0, 0.5, False,
+              "1 + 0.5 * 0 + 0.25 * 2 + 0.125 * 8: the bootstrap gets gamma^n with n = 3",
+              "n rewards, then bootstrap"),
         _case("termination inside the window", [1.0, 1.0], 10.0, 0.9, True,
-              "the episode ended: the next state is terminal and worth 0, so G = 1 + 0.9"),
+              "the episode ended: the next state is terminal and worth 0, so G = 1 + 0.9",
+              "termination inside the window"),
         _case("truncation still bootstraps", [1.0, 1.0], 10.0, 0.9, False,
-              "a time limit is not a terminal state: G = 1 + 0.9 + 0.81 * 10"),
+              "a time limit is not a terminal state: G = 1 + 0.9 + 0.81 * 10",
+              "truncation"),
         _case("n >= T is the Monte-Carlo return", [0.0, 0.0, 0.0, 1.0], 0.7, 0.9, True,
-              "the window holds the whole rest of the episode: G = 0.9^3 * 1, no bootstrap"),
+              "the window holds the whole rest of the episode: G = 0.9^3 * 1, no bootstrap",
+              "n larger than the episode"),
         _case("gamma = 0", [3.0, 5.0], 7.0, 0.0, False,
-              "with gamma = 0 only the first reward counts (gamma^0 = 1)"),
+              "with gamma = 0 only the first reward counts (gamma^0 = 1)",
+              "gamma 0 and 1"),
         _case("gamma = 1", [1.0, 2.0, 3.0], 4.0, 1.0, False,
-              "with gamma = 1 the return is the plain sum of the rewards plus the next value"),
+              "with gamma = 1 the return is the plain sum of the rewards plus the next value",
+              "gamma 0 and 1"),
         _case("a batch of two windows", [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0]], [0.5, 0.3], 1.0,
               [False, True],
-              "one return per row: sum along the last axis, terminated is one flag per row"),
+              "one return per row: sum along the last axis, terminated is one flag per row",
+              "batch shapes"),
         _case("a batch of four discounted windows of two rewards",
               [[1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [0.0, 0.0]], [1.0, 2.0, -1.0, 3.0], 0.9,
               [False, True, False, False],
               "h is the number of rewards in a window, rewards.shape[-1] = 2, not the number of "
-              "windows (len(rewards) = 4)"),
+              "windows (len(rewards) = 4)",
+              "batch shapes"),
         _case("a batch of one-step windows", [[1.0], [2.0]], [4.0, -4.0], 0.5, [False, False],
-              "each row is a TD(0) target: r_t + 0.5 V(s_{t+1})"),
+              "each row is a TD(0) target: r_t + 0.5 V(s_{t+1})",
+              "n = 1"),
     ]
 
 
@@ -124,7 +166,7 @@ def _n_step_return_random(rng: np.random.Generator) -> list[Case]:
             np.round(rng.normal(size=(batch, window)), 3).tolist(),
             np.round(rng.normal(scale=2.0, size=batch), 3).tolist(),
             float(rng.choice([0.0, 0.5, 0.9, 0.99, 1.0])),
-            (rng.random(batch) < 0.5).tolist(), ""))
+            (rng.random(batch) < 0.5).tolist(), "", "random cases"))
     return cases
 
 
@@ -215,9 +257,9 @@ def _episode(states: list[int], rewards: list[float], terminated: bool,
 
 
 def _td_case(name: str, values: list[float], episodes: list[dict], n: int, alpha: float,
-             gamma: float, hint: str) -> Case:
+             gamma: float, hint: str, group: str = "") -> Case:
     return Case(name, {"values": values, "episodes": episodes, "n": n, "alpha": alpha,
-                       "gamma": gamma}, hint)
+                       "gamma": gamma}, hint, group)
 
 
 # Tables of 7 entries: cells 1 .. 5 of a five-cell walk, 0 and 6 its terminal ends.
@@ -228,45 +270,47 @@ def _n_step_td_prediction_cases() -> list[Case]:
     return [
         _td_case("one step into a terminal state, n = 1", _RAMP, [_episode([5, 6], [1.0], True)],
                  1, 0.5, 1.0, "G_{0:1} = r_0 = 1 (the next state is terminal): "
-                 "V(5) = 0.5 + 0.5 (1 - 0.5)"),
+                 "V(5) = 0.5 + 0.5 (1 - 0.5)", "n = 1"),
         _td_case("n = 1 is TD(0) along an episode", _RAMP,
                  [_episode([3, 4, 5, 6], [0.0, 0.0, 1.0], True)], 1, 0.5, 1.0,
-                 "each state moves towards r_u + gamma V(s_{u+1}), in order of u"),
+                 "each state moves towards r_u + gamma V(s_{u+1}), in order of u", "n = 1"),
         _td_case("n = 2: the states near the end are updated after it", _RAMP,
                  [_episode([3, 2, 1, 0], [0.0, 0.0, -1.0], True)], 2, 0.5, 0.9,
-                 "u runs from 0 to T - 1 = 2; the window of u = 2 holds only r_2 = -1"),
+                 "u runs from 0 to T - 1 = 2; the window of u = 2 holds only r_2 = -1",
+                 "the updates after the episode ends"),
         _td_case("a truncated episode bootstraps from the state it stopped in", _RAMP,
                  [_episode([3, 4, 5], [0.0, 0.0], False, True)], 2, 0.5, 0.9,
                  "a time limit, not a terminal state: G_{0:2} = 0.81 V(5), and the window of "
-                 "u = 1 is cut short: G = 0 + 0.9 V(5)"),
+                 "u = 1 is cut short: G = 0 + 0.9 V(5)", "truncation"),
         _td_case("a one-step truncated episode", _RAMP,
                  [_episode([3, 4], [0.5], False, True)], 3, 0.5, 0.9,
-                 "the only window holds one reward and bootstraps with gamma^1: 0.5 + 0.9 V(4)"),
+                 "the only window holds one reward and bootstraps with gamma^1: 0.5 + 0.9 V(4)",
+                 "truncation"),
         _td_case("a terminal state's entry is never read", [5.0, 0.0, 0.2, 0.0, 0.0, 0.0, 5.0],
                  [_episode([2, 1, 0], [0.0, -1.0], True)], 4, 0.5, 1.0,
                  "the episode terminated in cell 0: both windows are Monte-Carlo returns, "
-                 "whatever the table holds for cell 0"),
+                 "whatever the table holds for cell 0", "termination inside the window"),
         _td_case("terminated and truncated both set", [5.0, 0.0, 0.0, 0.0, 0.3, 0.0, 5.0],
                  [_episode([4, 5, 6], [0.0, 1.0], True, True)], 3, 0.5, 1.0,
                  "the last step reached a terminal state (the time limit struck at the same "
-                 "moment): no bootstrap"),
+                 "moment): no bootstrap", "terminated and truncated both set"),
         _td_case("a later target reads a value updated earlier", [0.0, 0.0, 0.0, 0.5, 0.0, 0.0,
                                                                   0.0],
                  [_episode([3, 4, 3, 4, 5, 6], [0.0, 0.0, 0.0, 0.0, 1.0], True)], 1, 0.5, 1.0,
                  "update V(s_u) before computing the next target: u = 1 bootstraps from "
-                 "V(3) as updated at u = 0"),
+                 "V(3) as updated at u = 0", "online updates"),
         _td_case("gamma = 0: only the first reward counts", _RAMP,
                  [_episode([1, 2, 3], [2.0, 3.0], False, True)], 2, 1.0, 0.0,
                  "with gamma = 0 and alpha = 1 each state takes its next reward: V(1) = 2, "
-                 "V(2) = 3"),
+                 "V(2) = 3", "gamma 0 and 1"),
         _td_case("n longer than the episode: Monte Carlo", _RAMP,
                  [_episode([3, 4, 5, 6], [0.0, 0.0, 1.0], True)], 10, 1.0, 1.0,
                  "every window reaches the terminal state: with alpha = 1 each visited state "
-                 "takes the return 1"),
+                 "takes the return 1", "n larger than the episode"),
         _td_case("two episodes, the second starts from the first's values", _RAMP,
                  [_episode([3, 2, 1, 0], [0.0, 0.0, -1.0], True),
                   _episode([3, 4, 5], [0.0, 0.0], False, True)], 2, 0.5, 0.9,
-                 "learn from the episodes in order, with one value table"),
+                 "learn from the episodes in order, with one value table", "several episodes"),
     ]
 
 
@@ -287,7 +331,7 @@ def _n_step_td_prediction_random(rng: np.random.Generator) -> list[Case]:
             f"{count} random walk episode(s), n = {n}",
             np.round(rng.normal(scale=0.3, size=NUM_STATES + 2), 3).tolist(), episodes, n,
             float(np.round(rng.uniform(0.05, 1.0), 3)),
-            float(rng.choice([0.0, 0.5, 0.9, 1.0])), ""))
+            float(rng.choice([0.0, 0.5, 0.9, 1.0])), "", "random cases"))
     return cases
 
 
@@ -332,8 +376,10 @@ QUESTIONS = [
 EXERCISES = [
     Exercise("n_step_return", LESSON, n_step_return, _call_n_step_return,
              _compare_n_step_return, _n_step_return_cases, _n_step_return_random),
+    # A learner that calls the student's n_step_return is graded with the reference one: a
+    # mistake in the n-step return is charged on its own exercise, once.
     Exercise("n_step_td_prediction", LESSON, n_step_td_prediction, _call_n_step_td_prediction,
              _compare_n_step_td_prediction, _n_step_td_prediction_cases,
-             _n_step_td_prediction_random),
+             _n_step_td_prediction_random, graded_with=("n_step_return",)),
     *QUESTIONS,
 ]
