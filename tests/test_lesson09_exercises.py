@@ -13,6 +13,7 @@ from exercise_checking import (
     assert_each_wrong_answer_explained,
     assert_full_marks,
     assert_reference_passes,
+    grader_score,
     report,
 )
 
@@ -84,12 +85,29 @@ def test_lesson_has_the_issue_s_exercises():
     assert sum(name.startswith("q_") for name in NAMES) >= 3
 
 
+def iqm_in_plain_python(scores):
+    values = sorted(float(v) for row in scores for v in row)
+    k = len(values) // 4
+    middle = values[k:len(values) - k]
+    return sum(middle) / len(middle)
+
+
 @pytest.mark.parametrize("name, fn", [
     ("interquartile_mean", make_iqm()),
+    ("interquartile_mean", iqm_in_plain_python),
     ("bootstrap_intervals", make_bootstrap()),
+    ("bootstrap_intervals", make_bootstrap(draw="loop")),
 ])
 def test_independent_solutions_pass_with_full_marks(name, fn):
     assert_full_marks(name, fn)
+
+
+@pytest.mark.parametrize("name", ["interquartile_mean", "bootstrap_intervals"])
+def test_every_case_has_a_group(name):
+    exercise = get_exercise(name)
+    cases = exercise.cases() + exercise.random_cases(np.random.default_rng(0))
+    assert all(case.group for case in cases)
+    assert len({case.group for case in cases}) >= 5
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -148,6 +166,84 @@ def test_bootstrap_slips_are_diagnosed(fn, phrases):
 
 def test_drawing_the_index_one_run_at_a_time_gives_the_same_stream_and_passes():
     assert report("bootstrap_intervals", make_bootstrap(draw="loop")).startswith("✓")
+
+
+def _bootstrap_from(copies_of, interval):
+    """A bootstrap whose resamples come from ``copies_of(scores, rng, b)`` and whose interval
+    is ``interval(values, c)``."""
+    def bootstrap_intervals(scores, n_resamples, confidence, seed):
+        scores = np.asarray(scores, dtype=float)
+        copies = copies_of(scores, np.random.default_rng(seed), n_resamples)
+        return {name: [float(f(scores)), *map(float, interval(
+            np.array([f(c) for c in copies]), confidence))]
+            for name, f in (("mean", np.mean), ("iqm", iqm))}
+    return bootstrap_intervals
+
+
+def _stratified(scores, rng, b):
+    runs, episodes = scores.shape
+    return scores[np.arange(runs)[None, :, None], rng.integers(0, episodes, (b, runs, episodes))]
+
+
+def _transposed(scores, rng, b):
+    runs, episodes = scores.shape
+    index = rng.integers(0, episodes, (b, episodes, runs)).transpose(0, 2, 1)
+    return scores[np.arange(runs)[None, :, None], index]
+
+
+def _percentile(values, c):
+    return np.percentile(values, [50 * (1 - c), 50 * (1 + c)])
+
+
+def _normal(values, c):
+    z = {0.5: 0.674489750196, 0.8: 1.281551565545, 0.9: 1.644853626951,
+         0.95: 1.959963984540}[round(c, 6)]
+    return [values.mean() - z * values.std(), values.mean() + z * values.std()]
+
+
+@pytest.mark.parametrize("fn, phrases", [
+    (_bootstrap_from(_transposed, _percentile), ["(n_resamples, episodes, runs)"]),
+    (_bootstrap_from(_stratified, _normal), ["normal-approximation interval"]),
+], ids=["index drawn transposed", "normal approximation"])
+def test_more_bootstrap_slips_are_diagnosed(fn, phrases):
+    assert_diagnosed("bootstrap_intervals", fn, *phrases)
+
+
+def test_the_same_bootstrap_with_the_right_pieces_gets_full_marks():
+    assert_full_marks("bootstrap_intervals", _bootstrap_from(_stratified, _percentile))
+
+
+NOTEBOOK = """
+import numpy as np
+
+def interquartile_mean(scores):  # trims the runs' means: wrong
+    means = np.sort(np.asarray(scores, dtype=float).mean(axis=1))
+    k = len(means) // 4
+    return float(means[k:len(means) - k].mean())
+
+def bootstrap_intervals(scores, n_resamples, confidence, seed):  # right, with the IQM above
+    scores = np.asarray(scores, dtype=float)
+    runs, episodes = scores.shape
+    index = np.random.default_rng(seed).integers(0, episodes, size=(n_resamples, runs, episodes))
+    copies = scores[np.arange(runs)[None, :, None], index]
+    q = [100 * (1 - confidence) / 2, 100 * (1 + confidence) / 2]
+    out = {}
+    for name, f in (("mean", lambda x: float(np.mean(x))), ("iqm", interquartile_mean)):
+        low, high = np.percentile([f(c) for c in copies], q)
+        out[name] = [f(scores), float(low), float(high)]
+    return out
+"""
+
+
+def test_a_wrong_iqm_is_charged_once_on_its_own_exercise():
+    namespace = {}
+    exec(compile(NOTEBOOK, "notebook", "exec"), namespace)  # noqa: S102  (a student's cells)
+    bootstrap = namespace["bootstrap_intervals"]
+    assert get_exercise("bootstrap_intervals").graded_with == ("interquartile_mean",)
+    assert "make interquartile_mean pass its check" in report("bootstrap_intervals", bootstrap)
+    assert grader_score("bootstrap_intervals", bootstrap) == 1.0
+    assert grader_score("interquartile_mean", namespace["interquartile_mean"]) <= 0.25
+    assert namespace["interquartile_mean"] is not iqm
 
 
 def test_a_bootstrap_that_resamples_whole_runs_is_told_so():

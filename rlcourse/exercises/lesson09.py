@@ -109,21 +109,25 @@ def _iqm_cases() -> list[Case]:
     return [
         Case("4 runs x 5 episodes (N = 20: drop 5 at each end)",
              {"scores": [[10.0, 200.0, 30.0, 500.0, 45.0], [500.0, 480.0, 12.0, 300.0, 9.0],
-                         [120.0, 61.0, 500.0, 77.0, 250.0], [33.0, 18.0, 260.0, 140.0, 7.0]]}),
+                         [120.0, 61.0, 500.0, 77.0, 250.0], [33.0, 18.0, 260.0, 140.0, 7.0]]},
+             group="N divisible by 4"),
         Case("3 runs x 5 episodes (N = 15: drop 3 at each end)",
              {"scores": [[10.0, 200.0, 30.0, 500.0, 45.0], [500.0, 480.0, 12.0, 300.0, 9.0],
-                         [120.0, 61.0, 500.0, 77.0, 250.0]]}),
+                         [120.0, 61.0, 500.0, 77.0, 250.0]]}, group="N not divisible by 4"),
         Case("2 runs x 3 episodes (N = 6: drop 1 at each end)",
-             {"scores": [[1.0, 2.0, 9.0], [4.0, 100.0, 3.0]]}),
+             {"scores": [[1.0, 2.0, 9.0], [4.0, 100.0, 3.0]]}, group="N not divisible by 4"),
         Case("runs of very different levels (per-run means mislead)",
              {"scores": [[500.0, 500.0, 500.0, 500.0], [20.0, 30.0, 25.0, 500.0],
-                         [10.0, 11.0, 12.0, 13.0]]}),
-        Case("one run of one episode", {"scores": [[42.0]]}, "N = 1: nothing is dropped"),
+                         [10.0, 11.0, 12.0, 13.0]]}, group="runs of different levels"),
+        Case("one run of one episode", {"scores": [[42.0]]}, "N = 1: nothing is dropped",
+             "N < 4"),
         Case("one run of 7 episodes, negative returns",
-             {"scores": [[-120.0, 35.5, -3.0, 260.0, 180.0, -45.0, 8.0]]}),
-        Case("4 runs x 1 episode", {"scores": [[5.0], [1.0], [3.0], [100.0]]}),
+             {"scores": [[-120.0, 35.5, -3.0, 260.0, 180.0, -45.0, 8.0]]},
+             group="one run, negative returns"),
+        Case("4 runs x 1 episode", {"scores": [[5.0], [1.0], [3.0], [100.0]]},
+             group="one episode per run"),
         Case("ties at the quartiles", {"scores": [[500.0, 500.0, 500.0], [500.0, 9.0, 500.0],
-                                                  [500.0, 500.0, 500.0]]}),
+                                                  [500.0, 500.0, 500.0]]}, group="ties"),
     ]
 
 
@@ -132,7 +136,8 @@ def _iqm_random(rng: np.random.Generator) -> list[Case]:
     for k in range(4):
         runs, episodes = int(rng.integers(1, 6)), int(rng.integers(1, 12))
         scores = np.round(rng.normal(200, 150, size=(runs, episodes)), 2)
-        cases.append(Case(f"random scores {k + 1}", {"scores": scores.tolist()}))
+        cases.append(Case(f"random scores {k + 1}", {"scores": scores.tolist()},
+                          group="random cases"))
     return cases
 
 
@@ -275,31 +280,34 @@ def _compare_bootstrap(case: Case, expected: dict, got: dict) -> str | None:
 
 
 def _bootstrap_case(name: str, scores: list[list[float]], n_resamples: int = 200,
-                    confidence: float = 0.95, seed: int = 0, hint: str = "") -> Case:
+                    confidence: float = 0.95, seed: int = 0, hint: str = "",
+                    group: str = "") -> Case:
     return Case(name, {"scores": scores, "n_resamples": n_resamples, "confidence": confidence,
-                       "seed": seed}, hint)
+                       "seed": seed}, hint, group)
 
 
 def _bootstrap_cases() -> list[Case]:
     return [
         _bootstrap_case("3 runs x 5 episodes, 95%",
                         [[10.0, 200.0, 30.0, 500.0, 45.0], [500.0, 480.0, 12.0, 300.0, 9.0],
-                         [120.0, 61.0, 500.0, 77.0, 250.0]]),
+                         [120.0, 61.0, 500.0, 77.0, 250.0]], group="several runs"),
         _bootstrap_case("runs of very different levels, 90%, seed 7",
                         [[500.0, 500.0, 480.0, 500.0], [20.0, 30.0, 25.0, 500.0],
-                         [10.0, 11.0, 12.0, 13.0]], n_resamples=300, confidence=0.9, seed=7),
+                         [10.0, 11.0, 12.0, 13.0]], n_resamples=300, confidence=0.9, seed=7,
+                        group="several runs"),
         _bootstrap_case("one run of 8 episodes, 50%",
                         [[-120.0, 35.5, -3.0, 260.0, 180.0, -45.0, 8.0, 99.0]], confidence=0.5,
-                        seed=3),
+                        seed=3, group="one run"),
         _bootstrap_case("one episode per run: every resample is the data", [[5.0], [1.0],
                                                                              [3.0], [100.0]],
                         hint="with one episode per run, a stratified resample can only redraw "
-                             "that episode: the interval has width 0"),
+                             "that episode: the interval has width 0", group="one episode per run"),
         _bootstrap_case("every score 500: an interval of width 0",
-                        [[500.0, 500.0, 500.0], [500.0, 500.0, 500.0]], n_resamples=50),
+                        [[500.0, 500.0, 500.0], [500.0, 500.0, 500.0]], n_resamples=50,
+                        group="constant scores"),
         _bootstrap_case("2 runs x 6 episodes, 1 resample", [[1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
                                                            [60.0, 50.0, 40.0, 30.0, 20.0, 10.0]],
-                        n_resamples=1, seed=11),
+                        n_resamples=1, seed=11, group="one resample"),
     ]
 
 
@@ -312,7 +320,7 @@ def _bootstrap_random(rng: np.random.Generator) -> list[Case]:
         cases.append(_bootstrap_case(f"random scores {k + 1}", scores.tolist(),
                                      n_resamples=int(rng.integers(20, 300)),
                                      confidence=float(rng.choice([0.8, 0.9, 0.95])),
-                                     seed=int(rng.integers(0, 2**31))))
+                                     seed=int(rng.integers(0, 2**31)), group="random cases"))
     return cases
 
 
@@ -417,7 +425,10 @@ QUESTIONS = [
 EXERCISES = [
     Exercise("interquartile_mean", LESSON, iqm, _call_iqm, _compare_iqm, _iqm_cases,
              _iqm_random),
+    # The bootstrap calls the student's interquartile_mean: the grader binds the reference one,
+    # so a wrong IQM is charged on its own exercise, once.
     Exercise("bootstrap_intervals", LESSON, _reference_bootstrap, _call_bootstrap,
-             _compare_bootstrap, _bootstrap_cases, _bootstrap_random),
+             _compare_bootstrap, _bootstrap_cases, _bootstrap_random,
+             graded_with=("interquartile_mean",)),
     *QUESTIONS,
 ]
