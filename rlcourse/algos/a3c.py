@@ -58,6 +58,7 @@ from rlcourse.algos.base import TrainingFailed
 from rlcourse.algos.on_policy import (
     OnPolicyConfig,
     Rollout,
+    RolloutRows,
     TrainResult,
     actor_critic_act_fn_from_checkpoint,
     actor_critic_checkpoint,
@@ -187,32 +188,14 @@ def collect_worker_rollout(stepper: VectorStepper, model: ActorCritic, t_max: in
     The rollout may start with the reset-only step that follows an episode's end (its row is
     not valid), exactly as lesson 05's ``collect_rollout``.
     """
-    obs_rows, action_rows, reward_rows = [], [], []
-    terminated_rows, truncated_rows, valid_rows = [], [], []
-    box = isinstance(action_space, gym.spaces.Box)
+    rows = RolloutRows(stepper, model, action_space)
     transitions = 0
     while transitions < t_max:
-        obs = torch.as_tensor(stepper.obs.reshape(1, -1))
-        with torch.no_grad():
-            actions = model.act(obs)
-        env_actions = actions.numpy()
-        if box:
-            bounds = cast(gym.spaces.Box, action_space)
-            env_actions = np.clip(env_actions, bounds.low, bounds.high)
-        step = stepper.step(env_actions)
-        obs_rows.append(obs)
-        action_rows.append(actions)
-        reward_rows.append(torch.as_tensor(step.rewards, dtype=torch.float32))
-        terminated_rows.append(torch.as_tensor(step.terminated))
-        truncated_rows.append(torch.as_tensor(step.truncated))
-        valid_rows.append(torch.as_tensor(step.valid))
+        step = rows.play(torch.as_tensor(stepper.obs.reshape(1, -1)))
         transitions += int(step.valid.sum())
         if step.ended.any():
             break
-    obs_rows.append(torch.as_tensor(stepper.obs.reshape(1, -1)))
-    return Rollout(torch.stack(obs_rows), torch.stack(action_rows), torch.stack(reward_rows),
-                   torch.stack(terminated_rows), torch.stack(truncated_rows),
-                   torch.stack(valid_rows))
+    return rows.rollout(torch.as_tensor(stepper.obs.reshape(1, -1)))
 
 
 UpdateFn = Callable[[ActorCritic, ActorCritic, torch.optim.Optimizer, Rollout, "A3CConfig"],

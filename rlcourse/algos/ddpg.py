@@ -53,6 +53,7 @@ import torch
 from torch import nn
 
 from rlcourse.algos.base import initial_weights, make_checkpoint, network_entry
+from rlcourse.algos.off_policy import OffPolicyConfig
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate
 from rlcourse.hyperparameters import defaults
@@ -61,7 +62,6 @@ from rlcourse.replay import ReplayBuffer, ReplaySample, valid_transitions
 from rlcourse.runs import EpisodeLog
 from rlcourse.training import (
     Callbacks,
-    RunConfig,
     RunOutcome,
     TrainingSession,
     UpdateLog,
@@ -73,30 +73,20 @@ from rlcourse.training import (
 
 
 @dataclass
-class DDPGConfig(RunConfig):
-    """Hyperparameters of DDPG, with TD3's switches off. Names follow Stable-Baselines3."""
+class DDPGConfig(OffPolicyConfig):
+    """Hyperparameters of DDPG, with TD3's switches off. Names follow Stable-Baselines3; the
+    replay learner's settings are ``OffPolicyConfig``'s, those of every run ``RunConfig``'s."""
 
     env_id: str = "Pendulum-v1"
     total_steps: int = 100_000
-    """Environment steps to train for, over all copies."""
-    num_envs: int = 1
-    buffer_size: int = 1_000_000
     learning_starts: int = 10_000
     """Steps before learning starts, acting uniformly at random (with ``init_from``: the loaded
     actor's actions plus exploration noise, so the memory holds the states it reaches)."""
     critic_warmup_steps: int = 0
     """Steps after ``learning_starts`` in which only the critics learn (their targets follow);
     for ``init_from``, whose actor should climb a critic that has learnt its values first."""
-    batch_size: int = 256
-    gamma: float = 0.99
-    tau: float = 0.005
-    """Polyak coefficient of the target networks."""
     actor_learning_rate: float = 1e-3
     critic_learning_rate: float = 1e-3
-    train_freq: int = 1
-    """Environment steps between rounds of gradient steps."""
-    gradient_steps: int = 1
-    """Critic updates per round."""
     exploration_noise: str = "gaussian"
     """``gaussian`` or ``ornstein-uhlenbeck`` (the DDPG paper's)."""
     exploration_sigma: float = 0.1
@@ -123,19 +113,12 @@ class DDPGConfig(RunConfig):
     critic_hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
 
     def checks(self) -> list[tuple[bool, str]]:
-        """DDPG's own settings' ranges (``RunConfig.validate`` runs them)."""
+        """DDPG's own settings' ranges, after the shared ones."""
         return [
-            (self.num_envs >= 1, "num_envs must be at least 1"),
-            (self.buffer_size >= self.batch_size, "buffer_size must be at least batch_size"),
-            (self.learning_starts >= 0, "learning_starts must be non-negative"),
+            *super().checks(),
             (self.critic_warmup_steps >= 0, "critic_warmup_steps must be non-negative"),
-            (self.batch_size >= 1, "batch_size must be at least 1"),
-            (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
-            (0.0 < self.tau <= 1.0, "tau must lie in (0, 1]"),
             (self.actor_learning_rate > 0, "actor_learning_rate must be positive"),
             (self.critic_learning_rate > 0, "critic_learning_rate must be positive"),
-            (self.train_freq >= 1, "train_freq must be at least 1"),
-            (self.gradient_steps >= 1, "gradient_steps must be at least 1"),
             (self.exploration_noise in ("gaussian", "ornstein-uhlenbeck"),
              "exploration_noise must be 'gaussian' or 'ornstein-uhlenbeck'"),
             (self.exploration_sigma >= 0, "exploration_sigma must be non-negative"),
@@ -147,7 +130,7 @@ class DDPGConfig(RunConfig):
             (self.target_policy_noise >= 0, "target_policy_noise must be non-negative"),
             (self.target_noise_clip >= 0, "target_noise_clip must be non-negative"),
             (all(h > 0 for h in self.actor_hidden_sizes + self.critic_hidden_sizes),
-             "hidden sizes must be positive"),
+             "hidden_sizes must be positive"),
         ]
 
 

@@ -56,6 +56,7 @@ from torch import nn
 
 import rlcourse.envs.flappy  # noqa: F401  (registers the course's Flappy Bird ids)
 from rlcourse.algos.base import initial_weights, make_checkpoint, network_entry
+from rlcourse.algos.off_policy import OffPolicyConfig
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.evaluation import ActFn, EvaluationResult, evaluate
 from rlcourse.hyperparameters import defaults
@@ -70,7 +71,6 @@ from rlcourse.replay import (
 from rlcourse.runs import EpisodeLog
 from rlcourse.training import (
     Callbacks,
-    RunConfig,
     RunOutcome,
     TrainingSession,
     UpdateLog,
@@ -84,33 +84,28 @@ from rlcourse.training import (
 
 
 @dataclass
-class DQNConfig(RunConfig):
+class DQNConfig(OffPolicyConfig):
     """Hyperparameters of DQN.
 
-    Names follow Stable-Baselines3, with the paper's name in the field's note. The defaults are
-    the DQN of the DQN/A3C/DDPG comparison report (learning rate 1e-4, minibatch 32, gamma
-    0.99, a replay memory of 50,000) and Mnih et al. 2015's update frequency of 4; ``DEFAULTS``
-    holds what is tuned per environment.
+    Names follow Stable-Baselines3, with the paper's name in the field's note (the replay
+    learner's settings are ``OffPolicyConfig``'s, those of every run ``RunConfig``'s). The
+    defaults are the DQN of the DQN/A3C/DDPG comparison report (learning rate 1e-4, minibatch
+    32, gamma 0.99, a replay memory of 50,000) and Mnih et al. 2015's update frequency of 4;
+    ``DEFAULTS`` holds what is tuned per environment.
     """
 
     total_steps: int = 100_000
-    """Environment steps to train for, over all copies."""
     num_envs: int = 1
     """Copies of the environment stepped in lockstep (1 for pixel input)."""
     learning_rate: float = 1e-4
     """Adam step size (the paper's alpha)."""
     adam_eps: float = 1e-8
     batch_size: int = 32
-    """Minibatch size."""
     buffer_size: int = 50_000
-    """N: capacity of the replay memory, in transitions."""
-    gamma: float = 0.99
     learning_starts: int = 1_000
     """Replay start size: steps of uniform-random play before the first update."""
     train_freq: int = 4
     """Update frequency: environment steps between rounds of gradient steps."""
-    gradient_steps: int = 1
-    """Gradient steps per round."""
     target_update_interval: int = 1_000
     """C: environment steps between hard copies theta' <- theta (ignored when tau < 1)."""
     tau: float = 1.0
@@ -132,21 +127,14 @@ class DQNConfig(RunConfig):
     """Decay the learning rate linearly to 0 over ``total_steps`` (settles the final Q)."""
 
     def checks(self) -> list[tuple[bool, str]]:
-        """DQN's own settings' ranges (``RunConfig.validate`` runs them)."""
+        """DQN's own settings' ranges, after the shared ones."""
         return [
-            (self.num_envs >= 1, "num_envs must be at least 1"),
+            *super().checks(),
             (self.learning_rate > 0, "learning_rate must be positive"),
             (self.adam_eps > 0, "adam_eps must be positive"),
-            (self.batch_size >= 1, "batch_size must be at least 1"),
-            (self.buffer_size >= self.batch_size, "buffer_size must be at least batch_size"),
             (self.buffer_size >= self.num_envs * self.n_step,
              "buffer_size must hold at least one step of every copy"),
-            (0.0 <= self.gamma <= 1.0, "gamma must lie in [0, 1]"),
-            (self.learning_starts >= 0, "learning_starts must be non-negative"),
-            (self.train_freq >= 1, "train_freq must be at least 1"),
-            (self.gradient_steps >= 1, "gradient_steps must be at least 1"),
             (self.target_update_interval >= 1, "target_update_interval must be at least 1"),
-            (0.0 < self.tau <= 1.0, "tau must lie in (0, 1]"),
             (0.0 <= self.exploration_final_eps <= 1.0, "exploration_final_eps must lie in [0, 1]"),
             (0.0 <= self.exploration_initial_eps <= 1.0,
              "exploration_initial_eps must lie in [0, 1]"),

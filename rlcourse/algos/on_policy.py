@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any, cast
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -31,6 +31,7 @@ from rlcourse.training import (
     RunOutcome,
     TrainingSession,
     UpdateLog,
+    VectorStep,
     VectorStepper,
     annealed,
     set_learning_rate,
@@ -102,6 +103,43 @@ class Rollout:
     valid: torch.Tensor  # (T, N) bool
 
 
+class RolloutRows:
+    """The rows of a rollout as they are played: ``play(obs)`` samples the policy's actions
+    for ``obs`` ``(N, obs_dim)``, steps the vector env with them (clipped into a ``Box``'s
+    bounds; the rollout keeps them as sampled) and records the step; ``rollout(last_obs)``
+    stacks them into a ``Rollout``."""
+
+    def __init__(self, stepper: VectorStepper, model: ActorCritic, action_space: gym.Space
+                 ) -> None:
+        self.stepper, self.model = stepper, model
+        self.bounds = action_space if isinstance(action_space, gym.spaces.Box) else None
+        self.rows: dict[str, list[torch.Tensor]] = {
+            name: [] for name in ("obs", "actions", "rewards", "terminated", "truncated",
+                                  "valid")}
+
+    def play(self, obs: torch.Tensor) -> VectorStep:
+        """One step of every copy from ``obs``; the step it made."""
+        with torch.no_grad():
+            actions = self.model.act(obs)
+        env_actions = actions.numpy()
+        if self.bounds is not None:  # the Gaussian samples outside the bounds
+            env_actions = np.clip(env_actions, self.bounds.low, self.bounds.high)
+        step = self.stepper.step(env_actions)
+        for name, value in (("obs", obs), ("actions", actions),
+                            ("rewards", torch.as_tensor(step.rewards, dtype=torch.float32)),
+                            ("terminated", torch.as_tensor(step.terminated)),
+                            ("truncated", torch.as_tensor(step.truncated)),
+                            ("valid", torch.as_tensor(step.valid))):
+            self.rows[name].append(value)
+        return step
+
+    def rollout(self, last_obs: torch.Tensor) -> Rollout:
+        """The rows played, with ``last_obs`` as the state the last step led to."""
+        rows = {name: torch.stack(values if name != "obs" else [*values, last_obs])
+                for name, values in self.rows.items()}
+        return Rollout(**rows)
+
+
 def collect_rollout(stepper: VectorStepper, model: ActorCritic, n_steps: int,
                     action_space: gym.Space,
                     normalizer: RunningMeanStd | None = None) -> Rollout:
@@ -110,10 +148,6 @@ def collect_rollout(stepper: VectorStepper, model: ActorCritic, n_steps: int,
     With a ``normalizer``, each observation first updates the running statistics and is then
     standardised by them; the rollout holds what the model saw.
     """
-    obs_rows, action_rows, reward_rows = [], [], []
-    terminated_rows, truncated_rows, valid_rows = [], [], []
-    box = isinstance(action_space, gym.spaces.Box)
-
     def observe(update: bool) -> torch.Tensor:
         obs = stepper.obs.reshape(stepper.num_envs, -1)
         if normalizer is not None:
@@ -122,25 +156,10 @@ def collect_rollout(stepper: VectorStepper, model: ActorCritic, n_steps: int,
             obs = normalizer.normalize(obs)
         return torch.as_tensor(obs)
 
+    rows = RolloutRows(stepper, model, action_space)
     for _ in range(n_steps):
-        obs = observe(update=True)
-        with torch.no_grad():
-            actions = model.act(obs)
-        env_actions = actions.numpy()
-        if box:  # the Gaussian samples outside the bounds; the env gets them clipped
-            bounds = cast(gym.spaces.Box, action_space)
-            env_actions = np.clip(env_actions, bounds.low, bounds.high)
-        step = stepper.step(env_actions)
-        obs_rows.append(obs)
-        action_rows.append(actions)
-        reward_rows.append(torch.as_tensor(step.rewards, dtype=torch.float32))
-        terminated_rows.append(torch.as_tensor(step.terminated))
-        truncated_rows.append(torch.as_tensor(step.truncated))
-        valid_rows.append(torch.as_tensor(step.valid))
-    obs_rows.append(observe(update=False))  # the next rollout's first step counts it
-    return Rollout(torch.stack(obs_rows), torch.stack(action_rows), torch.stack(reward_rows),
-                   torch.stack(terminated_rows), torch.stack(truncated_rows),
-                   torch.stack(valid_rows))
+        rows.play(observe(update=True))
+    return rows.rollout(observe(update=False))  # the next rollout's first step counts it
 
 
 # --- the network, its result and its checkpoint -------------------------------------------------

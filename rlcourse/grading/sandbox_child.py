@@ -70,12 +70,13 @@ def child_main(config_json: str) -> None:
     from rlcourse.exercises import exercises_for_lesson
     from rlcourse.exercises.spec import WrongOutput
 
-    exercises = exercises_for_lesson(config["lesson"])
-    exercises_by_name = {exercise.name: exercise for exercise in exercises}
+    # The updates graded with reference building blocks come last (see below).
+    exercises = sorted(exercises_for_lesson(config["lesson"]),
+                       key=lambda exercise: bool(exercise.graded_with))
     sources = _cells_to_run(config["notebook"])
     _preload_stdlib(sources)
     shell_class = _shell_class()
-    _stub_references(exercises)
+    stubbed = _stub_references(exercises)
     reach_stdlib = _keep_stdlib_reachable() if config["uid"] is not None else None
     _drop_privileges(config["uid"])
     # Set after the drop: before it, a root harness without CAP_SYS_RESOURCE (inside bwrap)
@@ -107,7 +108,7 @@ def child_main(config_json: str) -> None:
         if not callable(fn):
             send({"type": "missing", "exercise": exercise.name})
             continue
-        with _reference_building_blocks(shell.user_ns, exercise, exercises_by_name):
+        with _reference_building_blocks(shell.user_ns, exercise, stubbed):
             for index, inputs in enumerate(cases.get(exercise.name, [])):
                 send(_run_one_case(exercise, fn, inputs, index, WrongOutput))
     send({"type": "done"})
@@ -116,22 +117,25 @@ def child_main(config_json: str) -> None:
 
 @contextlib.contextmanager
 def _reference_building_blocks(namespace: dict[str, Any], exercise: Any,
-                               exercises_by_name: dict[str, Any]) -> Any:
+                               stubbed: dict[str, _Stubbed]) -> Any:
     """While ``exercise`` is graded, bind the reference implementation of each building block
-    it is ``graded_with`` to that name in the notebook's namespace (the student's own are put
-    back afterwards): one mistake, one charge."""
+    it is ``graded_with`` to that name in the notebook's namespace, working (the student's own
+    are put back afterwards, and the references stubbed out again): one mistake, one charge.
+    These exercises are graded after every other, so no building block is graded while its
+    reference works."""
     saved = {name: namespace[name] for name in exercise.graded_with if name in namespace}
-    try:
+    with contextlib.ExitStack() as stack:
         for name in exercise.graded_with:
-            if name in exercises_by_name:
-                namespace[name] = exercises_by_name[name].reference
-        yield
-    finally:
-        for name in exercise.graded_with:
-            if name in saved:
-                namespace[name] = saved[name]
-            else:
-                namespace.pop(name, None)
+            if name in stubbed:
+                namespace[name] = stack.enter_context(stubbed[name].working())
+        try:
+            yield
+        finally:
+            for name in exercise.graded_with:
+                if name in saved:
+                    namespace[name] = saved[name]
+                else:
+                    namespace.pop(name, None)
 
 
 def _run_one_case(exercise: Any, fn: Any, inputs: dict[str, Any], index: int,
@@ -293,13 +297,51 @@ def _make_shell(shell_class: Any) -> Any:
     return shell_class.instance(config=config)
 
 
-def _stub_references(exercises: list[Any]) -> None:
+class _Stubbed:
+    """A reference implementation made unusable, and how to give it back for a while."""
+
+    def __init__(self, reference: Any, stub: Any, aliases: list[tuple[Any, str]]) -> None:
+        self.reference, self.stub, self.aliases = reference, stub, aliases
+        self.original = None
+        with contextlib.suppress(AttributeError):
+            self.original = (reference.__code__, reference.__defaults__,
+                             reference.__kwdefaults__)
+
+    def _set(self, code: Any, defaults: Any, kwdefaults: Any, alias: Any) -> None:
+        with contextlib.suppress(AttributeError, TypeError, ValueError):
+            self.reference.__code__ = code
+            self.reference.__defaults__ = defaults
+            self.reference.__kwdefaults__ = kwdefaults
+        for module, attribute in self.aliases:
+            setattr(module, attribute, alias)
+
+    def stub_out(self) -> None:
+        """Every alias of the reference raises."""
+        self._set(self.stub.__code__, self.stub.__defaults__, self.stub.__kwdefaults__,
+                  self.stub)
+
+    @contextlib.contextmanager
+    def working(self) -> Any:
+        """The reference works again inside the block (its original function is yielded)."""
+        if self.original is None:
+            yield self.stub
+            return
+        self._set(*self.original, self.reference)
+        try:
+            yield self.reference
+        finally:
+            self.stub_out()
+
+
+def _stub_references(exercises: list[Any]) -> dict[str, _Stubbed]:
     """Make the lesson's reference implementations unusable for the notebook.
 
     The function objects' code is replaced, so every alias (module attributes, re-exports,
     default arguments, the exercise specs) raises; module attributes are replaced as well.
-    The child never needs the references: the parent computes the expected outputs.
+    The child needs the references only as the building blocks a whole update is graded with
+    (``Exercise.graded_with``), which ``_reference_building_blocks`` gives back for the while.
     """
+    stubbed = {}
     for exercise in exercises:
         reference = exercise.reference
         name = exercise.name
@@ -308,17 +350,17 @@ def _stub_references(exercises: list[Any]) -> None:
             raise RuntimeError(f"the reference {__name} is not available while grading: "
                                "write your own")
 
-        with contextlib.suppress(AttributeError, TypeError, ValueError):
-            reference.__code__ = stub.__code__
-            reference.__defaults__ = stub.__defaults__
-            reference.__kwdefaults__ = stub.__kwdefaults__
+        aliases = []
         for module in list(sys.modules.values()):
             if not getattr(module, "__name__", "").startswith("rlcourse"):
                 continue
             for attribute, value in list(vars(module).items()):
                 if value is reference:
-                    setattr(module, attribute, stub)
+                    aliases.append((module, attribute))
+        stubbed[name] = _Stubbed(reference, stub, aliases)
+        stubbed[name].stub_out()
         object.__setattr__(exercise, "reference", stub)
+    return stubbed
 
 
 def _drop_privileges(uid: int | None) -> None:
