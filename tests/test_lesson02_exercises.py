@@ -1,6 +1,8 @@
 """Lesson 02's exercises: the references and independent solutions pass, and for every exercise
-at least three typical wrong implementations fail the visible check with their own diagnosis
+at least five typical wrong implementations fail the visible check with their own diagnosis
 and lose points with the grader's own judging code."""
+
+import textwrap
 
 import numpy as np
 import pytest
@@ -10,6 +12,7 @@ from exercise_checking import (
     assert_diagnosed,
     assert_each_wrong_answer_explained,
     assert_full_marks,
+    assert_logged_mistake,
     assert_reference_passes,
     grader_score,
     report,
@@ -51,8 +54,12 @@ def student_loss(log_probs, advantages, num_episodes):
 
 def make_iteration(ignore_truncation=False, sign=1.0, mean_over_steps=False, zero_grad=True,
                    mask_rewards=True, subtract_baseline=True, standardise=True,
-                   value_target="returns", reset_seed=True):
-    """A student's REINFORCE iteration; each flag plants one typical mistake."""
+                   value_target="returns", reset_seed=True, value_zero_grad=True,
+                   mask_after_update=False, std_correction=1, log_discounted=False,
+                   returns_fn=None, loss_fn=None):
+    """A student's REINFORCE iteration; each flag plants one typical mistake (or, for
+    ``std_correction=0``, standardises with the population std, which is right too).
+    ``returns_fn`` and ``loss_fn`` are the building blocks it calls (the student's own)."""
 
     def reinforce_iteration(envs, policy, policy_optimizer, value, value_optimizer, config,
                             seed):
@@ -68,11 +75,16 @@ def make_iteration(ignore_truncation=False, sign=1.0, mean_over_steps=False, zer
             actions.append(action)
             kept = np.where(running, reward, 0.0) if mask_rewards else reward
             rewards.append(torch.as_tensor(kept, dtype=torch.float32))
-            masks.append(torch.as_tensor(running.copy()))
+            if not mask_after_update:
+                masks.append(torch.as_tensor(running.copy()))
             running &= ~terminated if ignore_truncation else ~(terminated | truncated)
+            if mask_after_update:  # the mask of the next step: each episode's last is lost
+                masks.append(torch.as_tensor(running.copy()))
         mask, rewards = torch.stack(masks), torch.stack(rewards)
-        returns = torch.stack([student_discounted_returns(rewards[:, n], config.gamma)
+        discount = returns_fn or student_discounted_returns
+        returns = torch.stack([discount(rewards[:, n], config.gamma)
                                for n in range(envs.num_envs)], dim=1)
+        first_returns = returns[0]
         steps = torch.arange(len(mask), dtype=torch.float32).unsqueeze(1).expand_as(rewards)
         obs_batch, action_batch = torch.stack(observations)[mask], torch.stack(actions)[mask]
         returns, steps = returns[mask], steps[mask]
@@ -81,12 +93,13 @@ def make_iteration(ignore_truncation=False, sign=1.0, mean_over_steps=False, zer
             with torch.no_grad():
                 weights = weights - value(obs_batch)
         if config.normalize_advantages and standardise and len(weights) > 1:
-            weights = (weights - weights.mean()) / (weights.std() + 1e-8)
+            weights = ((weights - weights.mean())
+                       / (weights.std(correction=std_correction) + 1e-8))
         log_probs = policy.distribution(obs_batch).log_prob(action_batch)
         if mean_over_steps:
             loss = -(log_probs * weights).mean()
         else:
-            loss = sign * student_loss(log_probs, weights, envs.num_envs)
+            loss = sign * (loss_fn or student_loss)(log_probs, weights, envs.num_envs)
         if zero_grad:
             policy_optimizer.zero_grad()
         loss.backward()
@@ -96,9 +109,12 @@ def make_iteration(ignore_truncation=False, sign=1.0, mean_over_steps=False, zer
         if value is not None:
             target = returns if value_target == "returns" else weights
             value_loss = ((value(obs_batch) - target) ** 2).mean()
-            value_optimizer.zero_grad()
+            if value_zero_grad:
+                value_optimizer.zero_grad()
             value_loss.backward()
             value_optimizer.step()
+        if log_discounted:  # G_0 logged as the episode's return
+            return first_returns, mask.sum(0)
         return (rewards * mask).sum(0), mask.sum(0)
 
     return reinforce_iteration
@@ -171,6 +187,28 @@ def test_leaving_out_the_present_reward_is_diagnosed():
     assert_diagnosed("discounted_returns", later_only, "you left out r_t itself")
 
 
+def test_more_discounted_returns_slips_get_their_own_diagnosis():
+    def no_discount(rewards, gamma):
+        return torch.flip(torch.cumsum(torch.flip(rewards, [0]), 0), [0])
+
+    assert_diagnosed("discounted_returns", no_discount, "you did not discount")
+
+    def every_step_g0(rewards, gamma):
+        return torch.full_like(rewards, float(student_discounted_returns(rewards, gamma)[0]))
+
+    assert_diagnosed("discounted_returns", every_step_g0, "every step got G_0")
+
+    def stored_before_adding(rewards, gamma):  # returns[t] written before r_t is added
+        returns, running = torch.zeros_like(rewards), 0.0
+        for t in reversed(range(len(rewards))):
+            returns[t] = running
+            running = rewards[t] + gamma * running
+        return returns
+
+    assert_diagnosed("discounted_returns", stored_before_adding,
+                     "you left out r_t and shifted the discount")
+
+
 def test_dtype_and_type_errors_get_no_unrelated_hint():
     text = assert_diagnosed("discounted_returns",
                             lambda rewards, gamma: student_discounted_returns(
@@ -228,6 +266,23 @@ def test_other_stream_slips_get_their_own_diagnosis():
 
     assert_diagnosed("stream_returns", one_step_late, "one step late")
 
+    def undiscounted(rewards, terminated, truncated, gamma):
+        return student_stream_returns(rewards, terminated, truncated, 1.0)
+
+    assert_diagnosed("stream_returns", undiscounted, "restart in the right places",
+                     "you did not discount")
+
+    def forwards(rewards, terminated, truncated, gamma):
+        returns, running = torch.zeros_like(rewards), 0.0
+        for t in range(len(rewards)):
+            if t > 0 and (terminated[t - 1] or truncated[t - 1]):
+                running = 0.0
+            running = rewards[t] + gamma * running
+            returns[t] = running
+        return returns
+
+    assert_diagnosed("stream_returns", forwards, "forwards in time")
+
 
 def test_stream_cases_include_truncated_steps():
     exercise = get_exercise("stream_returns")
@@ -249,6 +304,16 @@ def test_reinforce_loss_mistakes():
                      "did not divide by the number of episodes")
     assert_diagnosed("reinforce_loss", lambda lp, adv, n: -(lp.exp() * adv.detach()).sum() / n,
                      "weighted the probabilities")
+
+
+def test_reinforce_loss_hint_is_printed_once():
+    text = assert_diagnosed("reinforce_loss",
+                            lambda lp, adv, n: -3 * (lp * adv.detach()).sum() / n,
+                            "the loss should be 1.386", "-(2 * log 0.5)", hint=True)
+    assert text.count("-(2 * log 0.5)") == 1
+    # A result of the wrong kind gets its own message and no hint about the formula.
+    assert_diagnosed("reinforce_loss", lambda lp, adv, n: -(lp * adv.detach()) / n,
+                     "should be a scalar", hint=False)
 
 
 # --- reinforce_iteration ---------------------------------------------------------------------
@@ -290,6 +355,64 @@ def test_weighting_slips_are_diagnosed():
                      "advantages were not standardised")
     assert_diagnosed("reinforce_iteration", make_iteration(value_target="weights"),
                      "the baseline's gradient differs")
+
+
+def test_a_value_optimiser_without_zero_grad_gets_its_own_diagnosis():
+    text = assert_diagnosed("reinforce_iteration", make_iteration(value_zero_grad=False),
+                            "a learned baseline", "iteration 2",
+                            "gradients accumulate across iterations",
+                            "value_optimizer.zero_grad()")
+    assert "loss is the mean" not in text
+
+
+def test_a_mask_off_by_one_is_diagnosed_as_such():
+    text = assert_diagnosed("reinforce_iteration", make_iteration(mask_after_update=True),
+                            "one step short", "mask is off by one")
+    assert "reset with" not in text
+
+
+def test_population_or_sample_std_both_get_full_marks():
+    assert_full_marks("reinforce_iteration", make_iteration(std_correction=0))
+
+
+def test_logging_the_discounted_return_is_a_logged_mistake():
+    assert_logged_mistake("reinforce_iteration", make_iteration(log_discounted=True),
+                          "the steps and parameters are right", "undiscounted return")
+
+
+def test_a_building_block_mistake_is_charged_on_the_building_block_only():
+    """The grader runs the iteration with the reference ``discounted_returns`` and
+    ``reinforce_loss`` bound to their names; the visible check runs the student's own."""
+    namespace = {"torch": torch, "make_iteration": make_iteration}
+    exec(textwrap.dedent("""
+        def discounted_returns(rewards, gamma):  # the student's undiscounted building block
+            return torch.flip(torch.cumsum(torch.flip(rewards, [0]), 0), [0])
+
+        def reinforce_loss(log_probs, advantages, num_episodes):  # and a sign slip
+            return (log_probs * advantages.detach()).sum() / num_episodes
+
+        def reinforce_iteration(*args):
+            return make_iteration(
+                returns_fn=lambda r, g: discounted_returns(r, g),
+                loss_fn=lambda lp, adv, n: reinforce_loss(lp, adv, n))(*args)
+    """), namespace)
+    assert report("reinforce_iteration", namespace["reinforce_iteration"]).startswith("✗")
+    assert grader_score("reinforce_iteration", namespace["reinforce_iteration"]) == 1.0
+    assert grader_score("discounted_returns", namespace["discounted_returns"]) <= 0.25
+    assert grader_score("reinforce_loss", namespace["reinforce_loss"]) <= 0.25
+
+
+def test_cases_are_grouped_by_what_they_test():
+    for name in ("discounted_returns", "stream_returns", "reinforce_loss",
+                 "reinforce_iteration"):
+        exercise = get_exercise(name)
+        fixed = exercise.cases()
+        randoms = exercise.random_cases(np.random.default_rng(0))
+        assert all(c.group for c in fixed), name
+        assert {c.group for c in randoms} == {"random cases"}, name
+    assert get_exercise("reinforce_iteration").logged_share == pytest.approx(1 / 3)
+    assert set(get_exercise("reinforce_iteration").graded_with) >= {"discounted_returns",
+                                                                    "reinforce_loss"}
 
 
 def test_an_iteration_that_returns_the_wrong_kind_is_told_so():

@@ -43,10 +43,13 @@ from rlcourse.exercises.harness import (
     opposite_sign,
     scale_of,
     step_count,
+    with_hint,
 )
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
 from rlcourse.exercises.spec import (
+    LOGGED,
     Case,
+    Diagnosis,
     Exercise,
     WrongOutput,
     compare_scalars,
@@ -60,6 +63,8 @@ from rlcourse.threads import torch_threads
 
 LESSON = "02_reinforce"
 GAMMAS = [0.0, 0.5, 0.9, 0.99, 1.0]
+RANDOM = "random cases"
+"""The group of every generated case (``Case.group``): the grader counts groups, not cases."""
 
 
 def _powers(gamma: float, length: int) -> np.ndarray:
@@ -118,12 +123,15 @@ def _compare_discounted_returns(case: Case, expected: dict, got: dict) -> str | 
 
 def _discounted_returns_cases() -> list[Case]:
     return [
-        Case("three rewards, gamma = 0.9", {"rewards": [1.0, 1.0, 1.0], "gamma": 0.9}),
-        Case("gamma = 0", {"rewards": [1.0, 2.0, 3.0], "gamma": 0.0}),
-        Case("gamma = 1", {"rewards": [1.0, 2.0, 3.0], "gamma": 1.0}),
-        Case("an episode of length 1", {"rewards": [5.0], "gamma": 0.9}),
-        Case("reward only at the end", {"rewards": [0.0, 0.0, 0.0, 1.0], "gamma": 0.5}),
-        Case("negative rewards", {"rewards": [-1.0, -1.0, -1.0, -1.0], "gamma": 1.0}),
+        Case("three rewards, gamma = 0.9", {"rewards": [1.0, 1.0, 1.0], "gamma": 0.9},
+             group="discounting"),
+        Case("gamma = 0", {"rewards": [1.0, 2.0, 3.0], "gamma": 0.0}, group="gamma 0 and 1"),
+        Case("gamma = 1", {"rewards": [1.0, 2.0, 3.0], "gamma": 1.0}, group="gamma 0 and 1"),
+        Case("an episode of length 1", {"rewards": [5.0], "gamma": 0.9}, group="length 1"),
+        Case("reward only at the end", {"rewards": [0.0, 0.0, 0.0, 1.0], "gamma": 0.5},
+             group="discounting"),
+        Case("negative rewards", {"rewards": [-1.0, -1.0, -1.0, -1.0], "gamma": 1.0},
+             group="negative rewards"),
     ]
 
 
@@ -133,7 +141,7 @@ def _discounted_returns_random(rng: np.random.Generator) -> list[Case]:
         length = int(rng.integers(1, 40))
         cases.append(Case(f"random episode of length {length}",
                           {"rewards": np.round(rng.normal(size=length), 3).tolist(),
-                           "gamma": float(rng.choice(GAMMAS))}))
+                           "gamma": float(rng.choice(GAMMAS))}, group=RANDOM))
     return cases
 
 
@@ -160,6 +168,15 @@ def _stream_variant(rewards: np.ndarray, ends: np.ndarray, gamma: float,
     return out
 
 
+def _stream_forwards(rewards: np.ndarray, ends: np.ndarray, gamma: float) -> np.ndarray:
+    """The slip of running ``G_t = r_t + gamma G_(t-1)`` forwards, restarting after each end."""
+    out, running = np.zeros(len(rewards)), 0.0
+    for t in range(len(rewards)):
+        running = rewards[t] + gamma * (0.0 if t > 0 and ends[t - 1] else running)
+        out[t] = running
+    return out
+
+
 def _compare_stream_returns(case: Case, expected: dict, got: dict) -> str | None:
     rewards = np.asarray(case.inputs["rewards"], dtype=float)
     terminated = np.asarray(case.inputs["terminated"], dtype=bool)
@@ -180,6 +197,13 @@ def _compare_stream_returns(case: Case, expected: dict, got: dict) -> str | None
         (_stream_variant(rewards, terminated | truncated, gamma, reset_after=True),
          "the restart is one step late: the step that ends an episode keeps its own reward "
          "and nothing after it, so use end_t, not end_(t+1)"),
+        (_stream_variant(rewards, terminated | truncated, 1.0),
+         "the episodes restart in the right places, but you did not discount: multiply "
+         "G_(t+1) by gamma"),
+        (_stream_forwards(rewards, terminated | truncated, gamma),
+         "you ran the recursion forwards in time (G_t = r_t + gamma G_(t-1)); the "
+         "reward-to-go sums the rewards after t within the episode, so go from the last "
+         "step back to the first"),
     ]
     hint = ("G_t = r_t + gamma * (1 - end_t) * G_(t+1), where end_t means step t was the last "
             "of its episode (terminated or truncated)")
@@ -187,24 +211,28 @@ def _compare_stream_returns(case: Case, expected: dict, got: dict) -> str | None
 
 
 def _stream_case(name: str, rewards: list, terminated: list, truncated: list,
-                 gamma: float) -> Case:
+                 gamma: float, group: str = RANDOM) -> Case:
     return Case(name, {"rewards": rewards, "terminated": terminated, "truncated": truncated,
-                       "gamma": gamma})
+                       "gamma": gamma}, group=group)
 
 
 def _stream_returns_cases() -> list[Case]:
     f, t = False, True
     return [
-        _stream_case("one episode that terminates", [1.0, 1.0, 1.0], [f, f, t], [f, f, f], 0.9),
+        _stream_case("one episode that terminates", [1.0, 1.0, 1.0], [f, f, t], [f, f, f], 0.9,
+                     "termination"),
         _stream_case("terminated, then truncated, then unfinished",
                      [1.0, 2.0, 0.5, -1.0, 3.0, 1.0, 2.0],
-                     [f, t, f, f, f, f, f], [f, f, f, f, t, f, f], 0.5),
+                     [f, t, f, f, f, f, f], [f, f, f, f, t, f, f], 0.5,
+                     "terminated vs truncated"),
         _stream_case("a time limit, then a new episode", [1.0, 1.0, 1.0, 1.0, 1.0],
-                     [f, f, f, f, f], [f, t, f, f, f], 0.9),
-        _stream_case("episodes of length 1", [2.0, -1.0, 4.0], [t, f, t], [f, t, f], 0.99),
+                     [f, f, f, f, f], [f, t, f, f, f], 0.9, "terminated vs truncated"),
+        _stream_case("episodes of length 1", [2.0, -1.0, 4.0], [t, f, t], [f, t, f], 0.99,
+                     "length 1"),
         _stream_case("gamma = 1 across a truncation", [1.0, 1.0, 1.0, 1.0],
-                     [f, f, f, f], [f, f, t, f], 1.0),
-        _stream_case("gamma = 0", [1.0, 2.0, 3.0, 4.0], [f, t, f, f], [f, f, f, t], 0.0),
+                     [f, f, f, f], [f, f, t, f], 1.0, "gamma 0 and 1"),
+        _stream_case("gamma = 0", [1.0, 2.0, 3.0, 4.0], [f, t, f, f], [f, f, f, t], 0.0,
+                     "gamma 0 and 1"),
     ]
 
 
@@ -270,32 +298,41 @@ def _compare_reinforce_loss(case: Case, expected: dict, got: dict) -> str | None
     if got["advantages_get_gradient"]:
         return ("gradient flows into the advantages: they are constants in the estimator, "
                 "so use advantages.detach()")
+    hint = _LOSS_HINTS.get(case.name, "")
     message = compare_scalars("the loss", expected["loss"], got["loss"])
     if message is not None:
         return diagnose_scalar(message, expected["loss"], got["loss"],
-                               lambda: _loss_mistakes(case.inputs), case.hint)
-    return compare_tensors(expected["logits_grad"], got["logits_grad"],
-                           label=lambda i: f"d loss / d logits[{i}]")
+                               lambda: _loss_mistakes(case.inputs), hint)
+    return with_hint(compare_tensors(expected["logits_grad"], got["logits_grad"],
+                                     label=lambda i: f"d loss / d logits[{i}]"), hint)
+
+
+_LOSS_HINTS = {
+    "one step, advantage 2": "loss = -(1/N) sum_t advantage_t * log_prob_t; here "
+                             "-(2 * log 0.5)",
+    "three steps of one episode": "sum over steps (the estimator sums over t); do not average "
+                                  "over steps",
+    "two episodes": "divide by the number of episodes N, not the number of steps",
+    "zero advantages": "with zero weights the loss and its gradient are zero",
+}
+"""The hint of each fixed case, shown once, after a wrong value only (``with_hint``)."""
 
 
 def _loss_case(name: str, logits: list, actions: list, advantages: list, num_episodes: int,
-               hint: str) -> Case:
+               group: str = RANDOM) -> Case:
     return Case(name, {"logits": logits, "actions": actions, "advantages": advantages,
-                       "num_episodes": num_episodes}, hint)
+                       "num_episodes": num_episodes}, group=group)
 
 
 def _reinforce_loss_cases() -> list[Case]:
     return [
-        _loss_case("one step, advantage 2", [[0.0, 0.0]], [1], [2.0], 1,
-                   "loss = -(1/N) sum_t advantage_t * log_prob_t; here -(2 * log 0.5)"),
+        _loss_case("one step, advantage 2", [[0.0, 0.0]], [1], [2.0], 1, "length 1"),
         _loss_case("three steps of one episode", [[0.1, 0.3], [0.0, -0.2], [0.5, 0.5]],
-                   [0, 1, 1], [1.0, -0.5, 2.0], 1,
-                   "sum over steps (the estimator sums over t); do not average over steps"),
+                   [0, 1, 1], [1.0, -0.5, 2.0], 1, "sum over the steps"),
         _loss_case("two episodes", [[0.2, -0.1], [0.0, 0.4], [1.0, 0.0], [0.3, 0.3]],
-                   [1, 0, 0, 1], [3.0, 1.0, -2.0, 0.5], 2,
-                   "divide by the number of episodes N, not the number of steps"),
+                   [1, 0, 0, 1], [3.0, 1.0, -2.0, 0.5], 2, "average over the episodes"),
         _loss_case("zero advantages", [[0.4, -0.4], [0.0, 0.0]], [0, 1], [0.0, 0.0], 1,
-                   "with zero weights the loss and its gradient are zero"),
+                   "zero advantages"),
     ]
 
 
@@ -308,7 +345,7 @@ def _reinforce_loss_random(rng: np.random.Generator) -> list[Case]:
                                                        3).tolist(),
             rng.integers(0, actions_n, size=steps).tolist(),
             np.round(rng.normal(scale=3.0, size=steps), 3).tolist(),
-            int(rng.integers(2, 5)), ""))
+            int(rng.integers(2, 5))))
     return cases
 
 
@@ -505,6 +542,17 @@ def _diagnose_lengths(case: Case, want: list[float], have: list[float]) -> str:
     limit = case.inputs["time_limit"]
     message = f"the episode lengths should be {[int(x) for x in want]}, yours were " \
               f"{[round(x, 2) for x in have]}"
+    off_by = np.asarray(have, dtype=float) - np.asarray(want, dtype=float)
+    if np.all(off_by == -1):
+        return (f"{message}: every episode is one step short, so your mask is off by one: "
+                "the step on which an episode ends (terminated or truncated is True) belongs "
+                "to it; record which environments are still running before you update the "
+                "mask with that step's terminated | truncated")
+    if np.all(off_by == 1):
+        return (f"{message}: every episode is one step too long, so your mask is off by one: "
+                "the step after an episode's end is the vector env's reset, not part of the "
+                "episode; stop counting an environment right after the step where "
+                "terminated or truncated is True")
     if max(have) > limit:
         return (f"{message}: an episode ran past the time limit of {limit} steps; it ends when "
                 "terminated OR truncated is True (a truncated episode is over too, the "
@@ -518,7 +566,24 @@ def _diagnose_lengths(case: Case, want: list[float], have: list[float]) -> str:
             "episodes")
 
 
-def _compare_reinforce_iteration(case: Case, expected: dict, got: dict) -> str | None:
+def _value_grad_difference(where: str, have: dict, want: dict,
+                           previous: dict | None) -> str:
+    """Why the baseline's gradient at one iteration is not the trainer's."""
+    if previous is not None and previous["value_grad"] and close(
+            have["value_grad"],
+            (np.asarray(want["value_grad"]) + np.asarray(previous["value_grad"])).tolist()):
+        return (f"{where}: the baseline's gradient is this iteration's plus the last one's: "
+                "gradients accumulate across iterations in the value network's .grad, so call "
+                "value_optimizer.zero_grad() before value_loss.backward()")
+    scale = scale_of(have["value_grad"], want["value_grad"])
+    detail = f" (it is {scale:.3g} times the expected one)" if scale else ""
+    return (f"{where}: the baseline's gradient differs{detail}: its loss is the mean "
+            "over the M steps of (V_w(s_t) - G_t)^2, with G_t the plain reward-to-go "
+            "(no gamma^t, not standardised, no baseline subtracted)")
+
+
+def _iteration_difference(case: Case, expected: dict, got: dict) -> str | None:
+    """The first difference between two runs of a case, explained; None when they agree."""
     def check(index: int, want: dict, have: dict) -> str | None:
         where = f"iteration {index + 1}"
         if not close(have["episode_lengths"], want["episode_lengths"], rtol=0):
@@ -538,11 +603,8 @@ def _compare_reinforce_iteration(case: Case, expected: dict, got: dict) -> str |
             return step_count(where, "value_optimizer", have["value_steps"],
                               "with a baseline, train V_w once per iteration")
         if not close(have["value_grad"], want["value_grad"]):
-            scale = scale_of(have["value_grad"], want["value_grad"])
-            detail = f" (it is {scale:.3g} times the expected one)" if scale else ""
-            return (f"{where}: the baseline's gradient differs{detail}: its loss is the mean "
-                    "over the M steps of (V_w(s_t) - G_t)^2, with G_t the plain reward-to-go "
-                    "(no gamma^t, not standardised, no baseline subtracted)")
+            return _value_grad_difference(where, have, want,
+                                          got["iterations"][index - 1] if index else None)
         return None
 
     def final(key: str, difference: str) -> str:
@@ -556,25 +618,98 @@ def _compare_reinforce_iteration(case: Case, expected: dict, got: dict) -> str |
             or final_parameters(expected, got, [("policy", "theta"), ("value", "w")], final))
 
 
+def _same_computation(expected: dict, got: dict) -> bool:
+    """Whether two runs stepped their optimisers alike (step counts, gradients, final
+    parameters): then only what the iteration returns for the log can differ."""
+    return (all(want[k] == have[k] for want, have in zip(expected["iterations"],
+                                                          got["iterations"], strict=True)
+                for k in ("policy_steps", "value_steps"))
+            and all(close(have[k], want[k])
+                    for want, have in zip(expected["iterations"], got["iterations"],
+                                          strict=True)
+                    for k in ("policy_grad", "value_grad"))
+            and close(got["policy"], expected["policy"]) and close(got["value"],
+                                                                   expected["value"]))
+
+
+def _logged_difference(expected: dict, got: dict) -> str:
+    """What is wrong in the statistics an iteration returns when its steps are right."""
+    for index, (want, have) in enumerate(zip(expected["iterations"], got["iterations"],
+                                             strict=True)):
+        where = f"iteration {index + 1}: the steps and parameters are right, but"
+        if not close(have["episode_lengths"], want["episode_lengths"], rtol=0):
+            return (f"{where} the episode lengths you returned should be "
+                    f"{[int(x) for x in want['episode_lengths']]}, yours were "
+                    f"{[round(x, 2) for x in have['episode_lengths']]}: return each episode's "
+                    "number of steps, up to and including the one where it ended")
+        if not close(have["episode_returns"], want["episode_returns"], rtol=1e-4):
+            return (f"{where} the episode returns you returned should be "
+                    f"{[round(x, 3) for x in want['episode_returns']]}, yours were "
+                    f"{[round(x, 3) for x in have['episode_returns']]}: the trainer logs the "
+                    "undiscounted return, the plain sum of each episode's rewards up to its "
+                    "own end (not G_0 with gamma, not the weights)")
+    return "the returned episode statistics differ from the trainer's"
+
+
+def _population_std_iteration(envs: Any, policy: Any, po: Any, value: Any, vo: Any, cfg: Any,
+                              seed: int) -> Any:
+    """The reference with the weights standardised by the population standard deviation
+    (divisor M) instead of the sample one (M - 1): the exercise does not say which, so both
+    are right."""
+    def loss(log_probs: torch.Tensor, advantages: torch.Tensor, n: int) -> torch.Tensor:
+        m = len(advantages)
+        scale = math.sqrt(m / (m - 1)) if cfg.normalize_advantages and m > 1 else 1.0
+        return reinforce_loss(log_probs, advantages * scale, n)
+
+    return reinforce_iteration(envs, policy, po, value, vo, cfg, seed, loss_fn=loss)
+
+
+def _compare_reinforce_iteration(case: Case, expected: dict,
+                                 got: dict) -> str | Diagnosis | None:
+    message = _iteration_difference(case, expected, got)
+    if message is None:
+        return None
+    references = [expected]
+    if case.inputs["config"].get("normalize_advantages"):
+        # Standardising with the population std (torch.std(correction=0), np.std) is right too.
+        alternative = _call_reinforce_iteration(_population_std_iteration, case.inputs)
+        if _iteration_difference(case, alternative, got) is None:
+            return None
+        references.append(alternative)
+    if any(_same_computation(reference, got) for reference in references):
+        reference = next(r for r in references if _same_computation(r, got))
+        return Diagnosis(_logged_difference(reference, got), part=LOGGED)
+    return message
+
+
 _iteration_case = case_builder({"episodes_per_batch": 4, "hidden_sizes": [16],
                                 "baseline_hidden_sizes": [16], "alpha": 0.01, "alpha_w": 0.01},
                                time_limit=500, iterations=3)
 """``_iteration_case(name, seed, time_limit=500, iterations=3, **config)``."""
 
 
+def _grouped(case: Case, group: str) -> Case:
+    return dataclasses.replace(case, group=group)
+
+
 def _reinforce_iteration_cases() -> list[Case]:
     return [
-        _iteration_case("4 episodes, plain reward-to-go weights", 0),
-        _iteration_case("a time limit of 15 steps: most episodes are truncated", 1,
-                        time_limit=15, episodes_per_batch=6),
-        _iteration_case("a learned baseline", 2, baseline=True),
-        _iteration_case("the CartPole defaults: baseline and standardised weights", 3,
-                        baseline=True, normalize_advantages=True, episodes_per_batch=8),
-        _iteration_case("gamma^t weights, gamma = 0.9, plain SGD", 4, gamma=0.9,
-                        discount_weighting=True, optimizer="sgd", alpha=0.05),
-        _iteration_case("one episode per batch, gamma = 1", 5, gamma=1.0, episodes_per_batch=1),
-        _iteration_case("gradient clipping, time limit 30", 6, time_limit=30,
-                        max_grad_norm=0.05, baseline=True),
+        _grouped(_iteration_case("4 episodes, plain reward-to-go weights", 0),
+                 "plain reward-to-go weights"),
+        _grouped(_iteration_case("a time limit of 15 steps: most episodes are truncated", 1,
+                                 time_limit=15, episodes_per_batch=6),
+                 "terminated vs truncated"),
+        _grouped(_iteration_case("a learned baseline", 2, baseline=True), "baseline"),
+        _grouped(_iteration_case("the CartPole defaults: baseline and standardised weights", 3,
+                                 baseline=True, normalize_advantages=True,
+                                 episodes_per_batch=8), "standardised weights"),
+        _grouped(_iteration_case("gamma^t weights, gamma = 0.9, plain SGD", 4, gamma=0.9,
+                                 discount_weighting=True, optimizer="sgd", alpha=0.05),
+                 "gamma^t weights"),
+        _grouped(_iteration_case("one episode per batch, gamma = 1", 5, gamma=1.0,
+                                 episodes_per_batch=1), "one episode, gamma 1"),
+        _grouped(_iteration_case("gradient clipping, time limit 30", 6, time_limit=30,
+                                 max_grad_norm=0.05, baseline=True), "gradient clipping"),
     ]
 
 
@@ -586,9 +721,10 @@ def _reinforce_iteration_random(rng: np.random.Generator) -> list[Case]:
                   "baseline": bool(rng.random() < 0.5),
                   "normalize_advantages": bool(rng.random() < 0.5),
                   "discount_weighting": bool(rng.random() < 0.3)}
-        cases.append(_iteration_case(f"random settings {number + 1}",
-                                     int(rng.integers(0, 2**31)),
-                                     time_limit=int(rng.choice([12, 25, 500])), **config))
+        cases.append(_grouped(_iteration_case(f"random settings {number + 1}",
+                                              int(rng.integers(0, 2**31)),
+                                              time_limit=int(rng.choice([12, 25, 500])),
+                                              **config), RANDOM))
     return cases
 
 
@@ -644,8 +780,10 @@ EXERCISES = [
              _compare_reinforce_loss, _reinforce_loss_cases, _reinforce_loss_random),
     Exercise("stream_returns", LESSON, stream_returns, _call_stream_returns,
              _compare_stream_returns, _stream_returns_cases, _stream_returns_random),
+    # The iteration calls the building blocks: a mistake in one of them is charged there.
     Exercise("reinforce_iteration", LESSON, reinforce_iteration, _call_reinforce_iteration,
              _compare_reinforce_iteration, _reinforce_iteration_cases,
-             _reinforce_iteration_random),
+             _reinforce_iteration_random, logged_share=1 / 3,
+             graded_with=("discounted_returns", "reinforce_loss", "stream_returns")),
     *QUESTIONS,
 ]
