@@ -1,14 +1,23 @@
-"""Lesson 03's exercises: the references pass; for every exercise (questions included) at
-least three typical mistakes each fail the visible check with their own diagnosis and lose
-points with the grader; the solved update step run by the real trainer is the package's run,
-and a target function plugged into the trainer changes nothing when it is the package's."""
+"""Lesson 03's exercises: the references pass; for every function exercise at least five
+typical mistakes (three for a question) each fail the visible check with their own diagnosis
+and lose points with the grader; the solved update step run by the real trainer is the
+package's run, and a target function plugged into the trainer changes nothing when it is the
+package's."""
 
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from exercise_checking import assert_reference_passes, loses_points
+from exercise_checking import (
+    assert_diagnosed,
+    assert_full_marks,
+    assert_logged_mistake,
+    assert_reference_passes,
+    grader_score,
+    loses_points,
+    report,
+)
 
 from rlcourse.algos.dqn import DQNConfig, bootstrapped_target, dqn_update, train
 from rlcourse.exercises import check, get_exercise, run_check
@@ -158,7 +167,7 @@ def test_minibatch_mixups_and_bias_are_named():
     newest = first_failure(
         "sample_minibatch",
         lambda m, size, b, rng: {k: v[np.full(b, size - 1)] for k, v in m.items()})
-    assert "came up 0 times" in newest.message and "same probability" in newest.message
+    assert "never came up" in newest.message and "only from the newest" in newest.message
     without_replacement = first_failure(
         "sample_minibatch",
         lambda m, size, b, rng: {k: v[rng.choice(size, b, replace=False)] for k, v in m.items()})
@@ -212,7 +221,8 @@ def _gather(q, actions):
 
 
 def student_update(slip=None):
-    """A student's ``dqn_update`` written from the exercise's text, with one slip."""
+    """A student's ``dqn_update`` written from the exercise's text, with one slip (or, for
+    ``lerp``, ``manual_norm`` and ``mean_q_apart``, a correct alternative)."""
     def update(replay, q_net, target_net, optimizer, config):
         batch = replay.sample(config.batch_size)
         if slip == "samples_twice":
@@ -243,17 +253,33 @@ def student_update(slip=None):
             optimizer.zero_grad()
         loss.backward()
         grad_norm = float("nan")
-        if config.max_grad_norm > 0 and slip != "no_clip":
+        if config.max_grad_norm > 0 and slip == "manual_norm":  # the norm by hand, then clip
+            grad_norm = float(torch.linalg.vector_norm(torch.cat(
+                [p.grad.reshape(-1) for p in q_net.parameters() if p.grad is not None])))
+            torch.nn.utils.clip_grad_norm_(q_net.parameters(), config.max_grad_norm)
+        elif config.max_grad_norm > 0 and slip != "no_clip":
             grad_norm = float(torch.nn.utils.clip_grad_norm_(q_net.parameters(),
                                                              config.max_grad_norm))
+            if slip == "norm_after_clip":
+                grad_norm = float(torch.linalg.vector_norm(torch.cat(
+                    [p.grad.reshape(-1) for p in q_net.parameters()])))
+        mean_q = q_taken.detach().mean().item()
+        if slip == "mean_q_apart":  # a separate forward pass, before the step: the same
+            with torch.no_grad():
+                mean_q = _gather(q_net(batch.obs), batch.actions).mean().item()
         optimizer.step()
+        if slip == "mean_q_after":  # read after the step: the Q-values have moved
+            with torch.no_grad():
+                mean_q = _gather(q_net(batch.obs), batch.actions).mean().item()
         if config.tau < 1.0 and slip != "no_soft_update":
             with torch.no_grad():
                 for target_param, param in zip(target_net.parameters(), q_net.parameters(),
                                                strict=True):
-                    target_param.mul_(1.0 - config.tau).add_(param, alpha=config.tau)
-        return {"loss": loss.item(), "mean_q": q_taken.detach().mean().item(),
-                "grad_norm": grad_norm}
+                    if slip == "lerp":
+                        target_param.lerp_(param, config.tau)
+                    else:
+                        target_param.mul_(1.0 - config.tau).add_(param, alpha=config.tau)
+        return {"loss": loss.item(), "mean_q": mean_q, "grad_norm": grad_norm}
     return update
 
 
@@ -326,6 +352,10 @@ MISTAKES = {
         ("through termination",
          lambda r, qo, qt, d, g: r + g * qt.gather(1, qo.argmax(1, keepdim=True))[:, 0],
          "bootstrapped through termination"),
+        ("not discounted",
+         lambda r, qo, qt, d, g: r + (~d) * qt.gather(1, qo.argmax(1, keepdim=True))[:, 0],
+         "not discounted"),
+        ("no bootstrap at all", lambda r, qo, qt, d, g: r.clone(), "you did not bootstrap"),
     ],
     "epsilon_greedy_actions": [
         ("explores when uniform >= epsilon",
@@ -350,6 +380,20 @@ MISTAKES = {
         ("without replacement",
          _sample_with(lambda size, b, rng: rng.choice(size, b, replace=False)),
          "sampling is with replacement"),
+        ("one random start, then a fixed stride",
+         _sample_with(lambda size, b, rng: (rng.integers(size) + 3 * np.arange(b)) % size),
+         "j -> j + 3 (mod size)"),
+        ("the oldest slot left out",
+         _sample_with(lambda size, b, rng: rng.integers(1, size, size=b) if size > 1
+                      else np.zeros(b, dtype=int)),
+         "slot 0 never came up"),
+        ("only the newest half",
+         _sample_with(lambda size, b, rng: rng.integers(size // 2, size, size=b)),
+         "only from the newest transitions"),
+        ("each index used twice",
+         _sample_with(lambda size, b, rng: np.repeat(rng.integers(0, size, (b + 1) // 2),
+                                                     2)[:b]),
+         "repeat the index just before"),
     ],
     "dueling_q_values": [
         ("no mean subtracted", lambda f, v, a: v(f) + a(f), "without subtracting the mean"),
@@ -408,12 +452,12 @@ MISTAKE_CASES = [(name, label, fn, diagnosis) for name, mistakes in MISTAKES.ite
                  for label, fn, diagnosis in mistakes]
 
 
-def test_every_lesson03_exercise_has_three_mistakes_with_their_own_diagnosis():
+def test_every_lesson03_exercise_has_five_mistakes_with_their_own_diagnosis():
     from rlcourse.exercises import exercises_for_lesson
 
     assert {e.name for e in exercises_for_lesson("03_dqn")} == set(MISTAKES)
     for name, mistakes in MISTAKES.items():
-        assert len(mistakes) >= 3, name
+        assert len(mistakes) >= (3 if name.startswith("q_") else 5), name
         diagnoses = [diagnosis for _, _, diagnosis in mistakes]
         assert len(set(diagnoses)) == len(diagnoses), name
 
@@ -421,9 +465,69 @@ def test_every_lesson03_exercise_has_three_mistakes_with_their_own_diagnosis():
 @pytest.mark.parametrize(("name", "label", "fn", "diagnosis"), MISTAKE_CASES,
                          ids=[f"{n}-{label}" for n, label, _, _ in MISTAKE_CASES])
 def test_mistake_fails_the_check_by_name_and_loses_points(name, label, fn, diagnosis):
-    failure = first_failure(name, fn)
-    assert diagnosis in failure.message, (failure.case.name, failure.message)
-    assert loses_points(name, fn)
+    if name.startswith("q_"):
+        failure = first_failure(name, fn)
+        assert diagnosis in failure.message, (failure.case.name, failure.message)
+        assert loses_points(name, fn)
+        return
+    # Its own diagnosis, the hint at most once, at most 1/4 of the points from the grader.
+    text = assert_diagnosed(name, fn, diagnosis)
+    others = [d for _, other, d in MISTAKES[name] if other != label and d not in diagnosis]
+    assert not any(d in text for d in others), text
+
+
+@pytest.mark.parametrize(("slip", "diagnosis"), [
+    ("mean_q_after", "before optimizer.step()"),
+    ("norm_after_clip", "the norm before clipping"),
+])
+def test_a_wrong_metric_of_a_right_update_loses_only_the_logged_part(slip, diagnosis):
+    assert_logged_mistake("dqn_update", student_update(slip), diagnosis)
+
+
+@pytest.mark.parametrize("alternative", ["lerp", "manual_norm", "mean_q_apart"])
+def test_correct_alternatives_of_the_update_get_full_marks(alternative):
+    assert_full_marks("dqn_update", student_update(alternative))
+
+
+def test_correct_samplers_get_full_marks():
+    assert_full_marks("sample_minibatch", _sample_with(lambda size, b, rng: rng.choice(size, b)))
+    assert_full_marks("sample_minibatch", _sample_with(
+        lambda size, b, rng: np.floor(rng.random(b) * size).astype(int)))
+
+
+def test_a_target_mistake_is_charged_on_the_target_exercise_only():
+    """The grader runs the update with the reference targets bound to their names; the
+    visible check runs the student's own."""
+    namespace = _solution_namespace()
+
+    def dqn_target(rewards, next_q_values, terminated, gamma):  # through termination
+        return rewards + gamma * next_q_values.max(dim=1).values
+
+    def double_dqn_target(rewards, next_q_online, next_q_target, terminated, gamma):
+        return rewards + gamma * next_q_target.max(dim=1).values  # the plain DQN target
+
+    namespace.update(dqn_target=dqn_target, double_dqn_target=double_dqn_target)
+    update = namespace["dqn_update"]
+    assert report("dqn_update", update).startswith("✗")
+    assert grader_score("dqn_update", update) == 1.0
+    assert grader_score("dqn_target", dqn_target) <= 0.25
+    assert grader_score("double_dqn_target", double_dqn_target) <= 0.25
+
+
+def test_cases_are_grouped_and_the_update_has_its_edge_cases():
+    from rlcourse.exercises import exercises_for_lesson
+
+    for exercise in exercises_for_lesson("03_dqn"):
+        if exercise.name.startswith("q_"):
+            continue
+        assert all(c.group for c in exercise.cases()), exercise.name
+        assert {c.group for c in exercise.random_cases(np.random.default_rng(0))} == {
+            "random cases"}, exercise.name
+    update = get_exercise("dqn_update")
+    assert update.logged_share == pytest.approx(1 / 3)
+    assert set(update.graded_with) == {"dqn_target", "double_dqn_target", "dqn_loss"}
+    gammas = {c.inputs["config"]["gamma"] for c in update.cases()}
+    assert {0.0, 1.0} <= gammas
 
 
 def test_the_solution_update_step_matches_the_package_and_its_slips_are_not_the_reference():
@@ -433,7 +537,8 @@ def test_the_solution_update_step_matches_the_package_and_its_slips_are_not_the_
 
     assert all(r.status == PASSED for r in run_check(get_exercise("dqn_update"),
                                                      student_update()))
-    case = get_exercise("dqn_update").cases()[-1]  # Double, 3-step, soft updates
+    case = next(c for c in get_exercise("dqn_update").cases()
+                if c.name.startswith("the course's CartPole recipe"))  # Double, 3-step, soft
     expected = lesson03._call_dqn_update(dqn_update, case.inputs)
     assert lesson03._same_run(lesson03._call_dqn_update(lesson03._slipped_update("none"),
                                                         case.inputs), expected)
@@ -456,22 +561,24 @@ def test_update_cases_hold_terminated_and_truncated_transitions():
         assert not (transitions.terminated.astype(bool) & transitions.truncated.astype(bool)).any()
 
 
-def _solution_function(name):
-    """The solved function of exercise ``name`` from solutions/03_dqn.ipynb."""
+def _solution_namespace():
+    """The namespace of every solved function of solutions/03_dqn.ipynb (as in a notebook)."""
     import nbformat
 
     notebook = nbformat.read(ROOT / "solutions" / "03_dqn.ipynb", as_version=4)
     namespace = {}
     for cell in notebook.cells:
-        grade_id = cell.metadata.get("nbgrader", {}).get("grade_id", "")
         if cell.cell_type == "code" and cell.metadata.get("nbgrader", {}).get("solution"):
             source = "\n".join(line for line in cell.source.splitlines()
                                if "### " not in line)
             exec("import numpy as np\nimport torch\nfrom rlcourse.algos.dqn import DQNConfig\n"
                  "from rlcourse.replay import ReplaySample\n" + source, namespace)
-            if grade_id == name:
-                return namespace[name]
-    raise KeyError(name)
+    return namespace
+
+
+def _solution_function(name):
+    """The solved function of exercise ``name`` from solutions/03_dqn.ipynb."""
+    return _solution_namespace()[name]
 
 
 def test_the_solved_update_step_in_the_real_trainer_is_the_package_run():

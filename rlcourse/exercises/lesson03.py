@@ -14,6 +14,8 @@ the resulting parameters with ``dqn_update``'s; no training happens at grading t
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 from collections.abc import Callable
 from typing import Any
@@ -44,7 +46,9 @@ from rlcourse.exercises.harness import (
 )
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
 from rlcourse.exercises.spec import (
+    LOGGED,
     Case,
+    Diagnosis,
     Exercise,
     WrongOutput,
     compare_scalars,
@@ -58,6 +62,8 @@ from rlcourse.training import soft_update
 
 LESSON = "03_dqn"
 GAMMAS = [0.0, 0.5, 0.9, 0.99, 1.0]
+RANDOM = "random cases"
+"""The group of every generated case (``Case.group``): the grader counts groups, not cases."""
 
 
 def _diagnose(message: str | None, expected: dict, got: dict,
@@ -144,41 +150,45 @@ def _compare_dqn_target(case: Case, expected: dict, got: dict) -> str | None:
 
 
 def _dqn_case(name: str, rewards: list, next_q_values: list, terminated: list,
-              gamma: float | list, hint: str, truncated: list | None = None) -> Case:
+              gamma: float | list, hint: str, truncated: list | None = None,
+              group: str = RANDOM) -> Case:
     inputs = {"rewards": rewards, "next_q_values": next_q_values, "terminated": terminated,
               "gamma": gamma}
     if truncated is not None:
         inputs["truncated"] = truncated
-    return Case(name, inputs, hint)
+    return Case(name, inputs, hint, group)
 
 
 def _dqn_target_cases() -> list[Case]:
     return [
         _dqn_case("one transition, not terminated", [1.0], [[2.0, 5.0]], [False], 0.9,
-                  "y = r + gamma * max_a Q(s', a) = 1 + 0.9 * 5"),
+                  "y = r + gamma * max_a Q(s', a) = 1 + 0.9 * 5", group="length 1"),
         _dqn_case("termination stops the bootstrap", [1.0, -1.0], [[2.0, 5.0], [3.0, 4.0]],
                   [False, True], 0.9,
-                  "the second s' is terminal and worth 0: its target is its reward, -1"),
+                  "the second s' is terminal and worth 0: its target is its reward, -1",
+                  group="terminated vs truncated"),
         _dqn_case("truncation does not stop the bootstrap", [0.5, 0.5],
                   [[1.0, 3.0, 2.0], [4.0, 0.0, -1.0]], [False, False], 0.99,
                   "the first transition hit the time limit (truncated, not terminated): s' is "
                   "an ordinary state, so y = 0.5 + 0.99 * 3 as for any other",
-                  truncated=[True, False]),
+                  truncated=[True, False], group="terminated vs truncated"),
         _dqn_case("gamma = 0", [2.0, 3.0], [[10.0, 1.0], [-4.0, 7.0]], [False, False], 0.0,
-                  "with gamma = 0 the target is the reward alone"),
+                  "with gamma = 0 the target is the reward alone", group="gamma 0 and 1"),
         _dqn_case("gamma = 1 and negative Q-values", [1.0, 0.0], [[-2.0, -3.0], [0.5, 0.25]],
                   [False, True], 1.0,
-                  "with gamma = 1 nothing is discounted: y = 1 + max(-2, -3) = -1"),
+                  "with gamma = 1 nothing is discounted: y = 1 + max(-2, -3) = -1",
+                  group="gamma 0 and 1"),
         _dqn_case("a discount per transition (n-step: gamma^n)", [1.0, 1.0, 1.0],
                   [[1.0, 2.0], [1.0, 2.0], [1.0, 2.0]], [False, False, True],
                   [0.9, 0.81, 0.729],
                   "gamma may be a (B,) tensor (the trainer passes gamma^n for n-step "
-                  "transitions): write the formula so that it broadcasts"),
+                  "transitions): write the formula so that it broadcasts",
+                  group="a discount per transition"),
         _dqn_case("a batch of four, three actions", [0.0, 1.0, -0.5, 2.0],
                   [[0.1, 0.4, 0.3], [2.0, -1.0, 0.0], [0.0, 0.0, 0.5], [1.5, 1.5, -3.0]],
                   [False, True, False, False], 0.5,
                   "one target per row: the max is over the actions (dim 1), not the batch",
-                  truncated=[False, False, True, False]),
+                  truncated=[False, False, True, False], group="batch shapes"),
     ]
 
 
@@ -207,7 +217,7 @@ def _random_target_cases(rng: np.random.Generator, make_case: Callable[..., Case
                   for _ in range(q_tables)]
         cases.append(make_case(f"random batch of {batch} transitions, {actions} actions",
                                rewards, *tables, terminated, _random_gamma(rng, batch), "",
-                               truncated=truncated))
+                               truncated=truncated, group=RANDOM))
     return cases
 
 
@@ -252,12 +262,13 @@ def _compare_double_dqn_target(case: Case, expected: dict, got: dict) -> str | N
 
 
 def _double_case(name: str, rewards: list, online: list, target: list, terminated: list,
-                 gamma: float | list, hint: str, truncated: list | None = None) -> Case:
+                 gamma: float | list, hint: str, truncated: list | None = None,
+                 group: str = RANDOM) -> Case:
     inputs = {"rewards": rewards, "next_q_online": online, "next_q_target": target,
               "terminated": terminated, "gamma": gamma}
     if truncated is not None:
         inputs["truncated"] = truncated
-    return Case(name, inputs, hint)
+    return Case(name, inputs, hint, group)
 
 
 def _double_dqn_target_cases() -> list[Case]:
@@ -265,30 +276,32 @@ def _double_dqn_target_cases() -> list[Case]:
         _double_case("the networks disagree on the best action", [1.0], [[3.0, 1.0]],
                      [[2.0, 6.0]], [False], 0.9,
                      "the online network picks action 0 (3 > 1); the target network values it "
-                     "at 2, so y = 1 + 0.9 * 2, not 1 + 0.9 * 6"),
+                     "at 2, so y = 1 + 0.9 * 2, not 1 + 0.9 * 6", group="the networks' roles"),
         _double_case("the networks agree", [0.0, 1.0], [[1.0, 2.0], [0.0, 5.0]],
                      [[0.5, 1.5], [-1.0, 4.0]], [False, False], 0.5,
-                     "when both pick the same action the target is the DQN one"),
+                     "when both pick the same action the target is the DQN one",
+                     group="the networks' roles"),
         _double_case("termination stops the bootstrap", [1.0, 2.0], [[0.0, 1.0], [1.0, 0.0]],
                      [[3.0, 4.0], [5.0, 6.0]], [False, True], 0.9,
-                     "the second s' is terminal: y = r = 2"),
+                     "the second s' is terminal: y = r = 2", group="terminated vs truncated"),
         _double_case("truncation does not stop the bootstrap", [0.5, -0.5],
                      [[2.0, 0.0, 1.0], [0.0, 1.0, 3.0]], [[1.0, 7.0, 2.0], [4.0, 2.0, 1.0]],
                      [False, False], 0.99,
                      "the first transition was truncated by the time limit: it still "
                      "bootstraps, y = 0.5 + 0.99 * Q_target(s', 0)",
-                     truncated=[True, False]),
+                     truncated=[True, False], group="terminated vs truncated"),
         _double_case("gamma = 0", [2.0, -1.0], [[1.0, 0.0], [0.0, 1.0]],
                      [[9.0, 9.0], [9.0, 9.0]], [False, False], 0.0,
-                     "with gamma = 0 the target is the reward alone"),
+                     "with gamma = 0 the target is the reward alone", group="gamma 0 and 1"),
         _double_case("gamma = 1", [1.0, 1.0], [[0.2, 0.1], [-1.0, -2.0]],
                      [[-3.0, 5.0], [4.0, 8.0]], [False, False], 1.0,
-                     "with gamma = 1: y = r + Q_target(s', argmax_a Q_online(s', a))"),
+                     "with gamma = 1: y = r + Q_target(s', argmax_a Q_online(s', a))",
+                     group="gamma 0 and 1"),
         _double_case("a discount per transition (n-step: gamma^n)", [1.0, 1.0],
                      [[0.0, 1.0], [1.0, 0.0]], [[2.0, 3.0], [4.0, 5.0]], [False, False],
                      [0.9, 0.729],
                      "gamma may be a (B,) tensor (gamma^n for n-step transitions): write the "
-                     "formula so that it broadcasts"),
+                     "formula so that it broadcasts", group="a discount per transition"),
     ]
 
 
@@ -376,30 +389,35 @@ def _compare_epsilon_greedy(case: Case, expected: dict, got: dict) -> str | None
 
 
 def _greedy_case(name: str, q_values: list, epsilon: float, uniform: list,
-                 random_actions: list, hint: str) -> Case:
+                 random_actions: list, hint: str, group: str = RANDOM) -> Case:
     return Case(name, {"q_values": q_values, "epsilon": epsilon, "uniform": uniform,
-                       "random_actions": random_actions}, hint)
+                       "random_actions": random_actions}, hint, group)
 
 
 def _epsilon_greedy_cases() -> list[Case]:
     return [
         _greedy_case("greedy when uniform >= epsilon", [[0.1, 0.7, 0.2]], 0.1, [0.5], [2],
-                     "0.5 >= 0.1: no exploration, take argmax_a Q = action 1"),
+                     "0.5 >= 0.1: no exploration, take argmax_a Q = action 1",
+                     "explore or not"),
         _greedy_case("explore when uniform < epsilon", [[0.1, 0.7, 0.2]], 0.1, [0.05], [2],
-                     "0.05 < 0.1: explore, take the drawn random action 2"),
+                     "0.05 < 0.1: explore, take the drawn random action 2", "explore or not"),
         _greedy_case("epsilon = 0 is greedy", [[1.0, 0.0], [0.0, 1.0]], 0.0, [0.0, 0.3],
-                     [1, 0], "with epsilon = 0 every action is the argmax, even at uniform = 0"),
+                     [1, 0], "with epsilon = 0 every action is the argmax, even at uniform = 0",
+                     "epsilon 0 and 1"),
         _greedy_case("epsilon = 1 always explores", [[1.0, 0.0], [0.0, 1.0]], 1.0, [0.0, 0.99],
-                     [1, 0], "every draw from [0, 1) is below 1: every action is the random one"),
+                     [1, 0], "every draw from [0, 1) is below 1: every action is the random one",
+                     "epsilon 0 and 1"),
         _greedy_case("uniform exactly epsilon is greedy", [[0.0, 2.0, 1.0]], 0.5, [0.5], [0],
-                     "explore iff uniform < epsilon; 0.5 < 0.5 is false, so act greedily"),
+                     "explore iff uniform < epsilon; 0.5 < 0.5 is false, so act greedily",
+                     "uniform exactly epsilon"),
         _greedy_case("ties take the first maximal action", [[3.0, 3.0, 1.0], [0.0, 2.0, 2.0]],
                      0.2, [0.9, 0.6], [2, 0],
-                     "torch.argmax returns the first of tied maxima: actions 0 and 1"),
+                     "torch.argmax returns the first of tied maxima: actions 0 and 1", "ties"),
         _greedy_case("a batch of five states", [[0.0, 1.0], [2.0, -1.0], [0.5, 0.4],
                                                 [-1.0, -0.5], [0.0, 0.1]], 0.3,
                      [0.1, 0.8, 0.29, 0.3, 0.95], [0, 1, 1, 0, 0],
-                     "decide row by row: state i explores iff uniform[i] < epsilon"),
+                     "decide row by row: state i explores iff uniform[i] < epsilon",
+                     "batch shapes"),
     ]
 
 
@@ -447,21 +465,19 @@ def _minibatch_slots(memory: dict[str, np.ndarray], batch: dict[str, np.ndarray]
         stored = values.reshape(len(values), -1).astype(float)  # (N, F)
         sampled = batch[name].reshape(rows, -1).astype(float)  # (B, F)
         matches[name] = np.isclose(sampled[:, None, :], stored[None, :, :]).all(-1)  # (B, N)
-    slots, problem = [], None
-    for k in range(rows):
-        common = np.logical_and.reduce([m[k] for m in matches.values()])
-        if common.any():
-            slots.append(int(np.flatnonzero(common)[0]))
-            continue
-        slots.append(-1)
-        if problem is None:
-            missing = [name for name, m in matches.items() if not m[k].any()]
-            if missing:
-                problem = (f"row {k} of your {missing[0]!r} is not a row of "
-                           f"memory[{missing[0]!r}]: return rows of the memory itself")
-            else:
-                problem = (f"row {k} mixes transitions (its arrays come from different slots): "
-                           "draw the indices once and index every array with the same indices")
+    common = np.logical_and.reduce(list(matches.values()))  # (B, N): every array matches
+    found = common.any(axis=1)
+    slots = np.where(found, common.argmax(axis=1), -1).tolist()
+    problem = None
+    if not found.all():
+        k = int(np.flatnonzero(~found)[0])
+        missing = [name for name, m in matches.items() if not m[k].any()]
+        if missing:
+            problem = (f"row {k} of your {missing[0]!r} is not a row of "
+                       f"memory[{missing[0]!r}]: return rows of the memory itself")
+        else:
+            problem = (f"row {k} mixes transitions (its arrays come from different slots): "
+                       "draw the indices once and index every array with the same indices")
     return slots, problem
 
 
@@ -504,11 +520,17 @@ def _call_sample_minibatch(fn: Callable[..., Any], inputs: dict) -> dict:
     # for the same seed).
     others = [_minibatch_slots(memory, draw(many, inputs["seed"] + k))[0] for k in (2, 3, 4)]
     again_slots, _ = _minibatch_slots(memory, draw(batch_size, inputs["seed"]))
-    steps = np.diff(coverage_slots) % size if size > 1 else np.zeros(0)
+    steps = np.diff(coverage_slots) % size if size > 1 else np.zeros(0, dtype=int)
+    # Independent draws: the step from one draw to the next, (j_(k+1) - j_k) mod size, is
+    # uniform over 0..size-1 as well; a sampler that walks a fixed stride from one random
+    # start (or repeats its draws) concentrates it on a few values.
+    step_counts: list[int] = (np.bincount(steps.astype(int), minlength=size).tolist()
+                              if len(steps) else [])
     return {"slots": slots, "problem": problem or coverage_problem, "counts": counts.tolist(),
             "draws": many, "same_for_other_seeds": all(other == coverage_slots for other in others),
             "same_for_the_same_seed": bool(again_slots == slots),
-            "consecutive": float(np.mean(steps == 1)) if len(steps) else 0.0}
+            "consecutive": float(np.mean(steps == 1)) if len(steps) else 0.0,
+            "step_counts": step_counts}
 
 
 def _compare_sample_minibatch(case: Case, expected: dict, got: dict) -> str | None:
@@ -525,6 +547,16 @@ def _compare_sample_minibatch(case: Case, expected: dict, got: dict) -> str | No
                 f"(size = {size}; the other {capacity - size} slots of the capacity-{capacity} "
                 "arrays are still zeros): draw indices from [0, size), not [0, len(array))")
     expected_count = got["draws"] / size
+    never = np.flatnonzero(counts[:size] == 0)
+    if len(never) and size > 1:
+        if never.tolist() == [0]:
+            return (f"in {got['draws']} draws slot 0 never came up: it holds the first (oldest) "
+                    "transition stored and must be drawn like any other; draw indices from "
+                    "[0, size), 0 included, e.g. rng.integers(0, size)")
+        if never.tolist() == list(range(len(never))):
+            return (f"in {got['draws']} draws slots 0..{never[-1]} never came up: you drew "
+                    "only from the newest transitions; the oldest stored ones must come up as "
+                    "often, so draw from the whole filled part [0, size)")
     for slot, count in enumerate(counts[:size]):
         if not 0.7 * expected_count <= count <= 1.3 * expected_count:
             return (f"in {got['draws']} draws slot {slot} came up {count} times, about "
@@ -541,6 +573,23 @@ def _compare_sample_minibatch(case: Case, expected: dict, got: dict) -> str | No
         return (f"{got['consecutive']:.0%} of your consecutive draws are neighbouring slots "
                 "(j, j + 1): you took a run of consecutive transitions, which is exactly the "
                 "correlation replay is meant to break; draw each index independently")
+    step_counts = np.asarray(got["step_counts"])
+    if size >= 2 and len(step_counts):
+        pairs = step_counts.sum()
+        expected_step = pairs / size
+        stride = int(np.argmax(step_counts))
+        if not all(0.7 * expected_step <= c <= 1.3 * expected_step for c in step_counts):
+            if stride == 0:
+                return (f"your draws are not independent: in {got['draws']} draws, "
+                        f"{step_counts[0] / pairs:.0%} of them repeat the index just before "
+                        f"(about 1/{size} expected): you reused each drawn index; draw every "
+                        "index on its own, rng.integers(0, size, size=batch_size)")
+            return (f"your draws are not independent: in {got['draws']} draws, "
+                    f"{step_counts[stride] / pairs:.0%} of the steps from one index to the "
+                    f"next are j -> j + {stride} (mod size), where each step should come up "
+                    f"about 1/{size} of the time; a fixed stride (or repeats) from one random "
+                    "start covers the memory but keeps the draws correlated: draw every index "
+                    "on its own, rng.integers(0, size, size=batch_size)")
     return None
 
 
@@ -550,9 +599,9 @@ def _memory(obs: list, actions: list, rewards: list, next_obs: list, terminated:
 
 
 def _sample_case(name: str, memory: dict, size: int, batch_size: int, seed: int,
-                 hint: str) -> Case:
+                 hint: str, group: str = RANDOM) -> Case:
     return Case(name, {"memory": memory, "size": size, "batch_size": batch_size,
-                       "seed": seed}, hint)
+                       "seed": seed}, hint, group)
 
 
 def _unfilled(memory: dict, filled: int) -> dict:
@@ -576,18 +625,18 @@ def _sample_minibatch_cases() -> list[Case]:
     return [
         _sample_case("a full memory of four transitions", first_four, 4, 3, 0,
                      "draw 3 indices j from {0, 1, 2, 3} and return memory[key][j] for every "
-                     "key"),
+                     "key", "a full memory"),
         _sample_case("partly filled: 3 of 8 slots hold transitions", _unfilled(_EIGHT_SLOTS, 3),
                      3, 5, 1,
                      "the arrays have 8 rows but only size = 3 are filled: draw j from "
-                     "{0, 1, 2} only"),
+                     "{0, 1, 2} only", "a partly filled memory"),
         _sample_case("one transition stored, a batch of four", _unfilled(_EIGHT_SLOTS, 1), 1,
                      4, 2,
                      "sampling is with replacement: the one stored transition comes back "
-                     "four times"),
+                     "four times", "length 1"),
         _sample_case("a full ring buffer that has wrapped around", _EIGHT_SLOTS, 8, 6, 3,
                      "once full, every slot holds a transition wherever the write position "
-                     "is: draw from all 8"),
+                     "is: draw from all 8", "a full memory"),
     ]
 
 
@@ -702,27 +751,30 @@ def _compare_dueling(case: Case, expected: dict, got: dict) -> str | None:
 
 
 def _dueling_case(name: str, rng: np.random.Generator, batch: int, features: int,
-                  actions: int, hint: str = "") -> Case:
+                  actions: int, hint: str = "", group: str = RANDOM) -> Case:
     def draw(*shape: int) -> list:
         return np.round(rng.normal(size=shape), 3).tolist()
 
     return Case(name, {"features": draw(batch, features), "value_weight": draw(1, features),
                        "value_bias": draw(1), "advantage_weight": draw(actions, features),
                        "advantage_bias": draw(actions), "upstream": draw(batch, actions)},
-                hint)
+                hint, group)
 
 
 def _dueling_cases() -> list[Case]:
     rng = np.random.default_rng(3)
     return [
         _dueling_case("one state, two actions", rng, 1, 3, 2,
-                      "Q(s, a) = V(s) + A(s, a) - (A(s, 0) + A(s, 1)) / 2"),
+                      "Q(s, a) = V(s) + A(s, a) - (A(s, 0) + A(s, 1)) / 2", "length 1"),
         _dueling_case("a batch of four states, three actions", rng, 4, 5, 3,
-                      "the mean is over the actions of each state (dim 1), not the batch"),
+                      "the mean is over the actions of each state (dim 1), not the batch",
+                      "batch shapes"),
         _dueling_case("one action: Q = V", rng, 3, 2, 1,
-                      "with one action its advantage is its own mean, so Q(s, a) = V(s)"),
+                      "with one action its advantage is its own mean, so Q(s, a) = V(s)",
+                      "one action"),
         _dueling_case("a batch of eight, six actions", rng, 8, 4, 6,
-                      "value_layer(features) has shape (B, 1): it broadcasts over the actions"),
+                      "value_layer(features) has shape (B, 1): it broadcasts over the actions",
+                      "batch shapes"),
     ]
 
 
@@ -858,19 +910,20 @@ def _compare_dqn_loss(case: Case, expected: dict, got: dict) -> str | None:
 
 
 def _loss_case(name: str, seed: int, batch_size: int, gamma: float, max_n: int = 3,
-               num_actions: int = 3, hint: str = "") -> Case:
+               num_actions: int = 3, hint: str = "", group: str = RANDOM) -> Case:
     return Case(name, {"seed": seed, "batch_size": batch_size, "obs_dim": 4,
-                       "num_actions": num_actions, "max_n": max_n, "gamma": gamma}, hint)
+                       "num_actions": num_actions, "max_n": max_n, "gamma": gamma}, hint, group)
 
 
 def _dqn_loss_cases() -> list[Case]:
     return [
         _loss_case("terminated and truncated transitions, 1-step", 0, 8, 0.99, max_n=1,
-                   hint="row 0 is terminated (y = r), row 1 truncated (y bootstraps)"),
+                   hint="row 0 is terminated (y = r), row 1 truncated (y bootstraps)",
+                   group="terminated vs truncated"),
         _loss_case("3-step transitions", 1, 10, 0.9,
-                   hint="the discount is gamma ** n_steps"),
-        _loss_case("gamma = 1, two actions", 2, 6, 1.0, num_actions=2),
-        _loss_case("a larger batch", 3, 32, 0.99),
+                   hint="the discount is gamma ** n_steps", group="n-step discount"),
+        _loss_case("gamma = 1, two actions", 2, 6, 1.0, num_actions=2, group="gamma 1"),
+        _loss_case("a larger batch", 3, 32, 0.99, group="batch shapes"),
     ]
 
 
@@ -1014,14 +1067,28 @@ def _same_run(a: dict, b: dict) -> bool:
                for x, y in zip(a["updates"], b["updates"], strict=True))
 
 
+_SLIP_RUNS: dict[tuple[str, str], dict] = {}
+"""The runs of the slipped updates by (slip, case inputs): deterministic, so each is run once
+however many submissions a case explains."""
+
+
+def _slip_run(slip: str, inputs: dict) -> dict:
+    key = (slip, json.dumps(inputs, sort_keys=True))
+    if key not in _SLIP_RUNS:
+        if len(_SLIP_RUNS) >= 4096:
+            _SLIP_RUNS.clear()
+        _SLIP_RUNS[key] = _call_dqn_update(_slipped_update(slip), inputs)
+    return _SLIP_RUNS[key]
+
+
 def _update_slip(case: Case, expected: dict, got: dict) -> str | None:
     return first_slip(UPDATE_SLIPS.items(),
-                      lambda slip: _call_dqn_update(_slipped_update(slip), case.inputs),
+                      lambda slip: _slip_run(slip, case.inputs),
                       matches=lambda variant: _same_run(variant, got),
                       differs=lambda variant: not _same_run(variant, expected))
 
 
-def _compare_dqn_update(case: Case, expected: dict, got: dict) -> str | None:
+def _compare_dqn_update(case: Case, expected: dict, got: dict) -> str | Diagnosis | None:
     settings = case.inputs["config"]
     for k, have in enumerate(got["updates"]):
         where = f"update {k + 1}"
@@ -1037,12 +1104,20 @@ def _compare_dqn_update(case: Case, expected: dict, got: dict) -> str | None:
     if got["target_grad"] > 0:
         return ("the loss's gradient reached the target network: compute the targets y under "
                 "torch.no_grad(), they are constants of the regression")
+    computed_right = all(_close_lists(want["q"], have["q"])
+                         and _close_lists(want["target"], have["target"])
+                         for want, have in zip(expected["updates"], got["updates"],
+                                               strict=True))
+    clipping = settings.get("max_grad_norm", 10.0) > 0
     message = None
     for k, (want, have) in enumerate(zip(expected["updates"], got["updates"], strict=True)):
         where = f"update {k + 1}"
         if not math.isclose(want["loss"], have["loss"], rel_tol=1e-4, abs_tol=1e-6):
             message = (f"{where}: the loss should be {want['loss']:.5g}, you returned "
                        f"{have['loss']:.5g}")
+            if computed_right:
+                message += (": the step is right, but metrics['loss'] is not the loss you "
+                            "stepped on (return loss.item() of the minibatch's loss)")
         elif not _close_lists(want["q"], have["q"]):
             message = (f"{where}: the loss is right, but the online network's parameters "
                        "after the step differ from the trainer's")
@@ -1051,15 +1126,17 @@ def _compare_dqn_update(case: Case, expected: dict, got: dict) -> str | None:
                        "parameters differ from the trainer's")
         elif not math.isclose(want["mean_q"], have["mean_q"], rel_tol=1e-4, abs_tol=1e-6):
             message = (f"{where}: metrics['mean_q'] should be {want['mean_q']:.5g} (the mean "
-                       f"of Q_theta(s_j, a_j) over the minibatch), you returned "
-                       f"{have['mean_q']:.5g}")
-        elif settings.get("max_grad_norm", 10.0) > 0 and math.isnan(have["grad_norm"]):
-            return (f"{where}: metrics['grad_norm'] is NaN: with config.max_grad_norm > 0 "
-                    "clip the gradient with torch.nn.utils.clip_grad_norm_(q_net.parameters(), "
-                    "config.max_grad_norm) between backward() and step(), and return the norm "
-                    "it gives")
-        elif settings.get("max_grad_norm", 10.0) > 0 and not math.isclose(
-                want["grad_norm"], have["grad_norm"], rel_tol=1e-4, abs_tol=1e-6):
+                       f"of Q_theta(s_j, a_j) over the minibatch, from the Q-values of the "
+                       f"loss, before optimizer.step()), you returned {have['mean_q']:.5g}")
+        elif clipping and math.isnan(have["grad_norm"]):
+            message = (f"{where}: metrics['grad_norm'] is NaN: with config.max_grad_norm > 0 "
+                       "clip the gradient with torch.nn.utils.clip_grad_norm_(q_net."
+                       "parameters(), config.max_grad_norm) between backward() and step(), "
+                       "and return the norm it gives")
+            if not computed_right:
+                return message
+        elif clipping and not math.isclose(want["grad_norm"], have["grad_norm"],
+                                           rel_tol=1e-4, abs_tol=1e-6):
             message = (f"{where}: metrics['grad_norm'] should be {want['grad_norm']:.5g}, the "
                        "norm clip_grad_norm_ returns (the norm before clipping), you returned "
                        f"{have['grad_norm']:.5g}")
@@ -1067,6 +1144,8 @@ def _compare_dqn_update(case: Case, expected: dict, got: dict) -> str | None:
             break
     if message is None:
         return None
+    if computed_right:  # the parameters after every step are right: only the metrics differ
+        return Diagnosis(message, part=LOGGED)
     slip = _update_slip(case, expected, got)
     if slip is not None:
         return f"{message} ({slip})"
@@ -1082,35 +1161,44 @@ UPDATE_DEFAULTS = {"batch_size": 8, "gamma": 0.99, "double": False, "tau": 1.0,
 
 def _update_case(name: str, seed: int, hint: str = "", size: int = 24, capacity: int = 32,
                  max_n: int = 1, num_actions: int = 3, updates: int = 3, lr: float = 0.05,
-                 **config: Any) -> Case:
-    return update_case(name, UPDATE_DEFAULTS, config, hint, seed=seed, updates=updates, lr=lr,
+                 group: str = RANDOM, **config: Any) -> Case:
+    case = update_case(name, UPDATE_DEFAULTS, config, hint, seed=seed, updates=updates, lr=lr,
                        memory={"capacity": capacity, "size": size, "obs_dim": 4,
                                "num_actions": num_actions, "max_n": max_n})
+    return dataclasses.replace(case, group=group)
 
 
 def _dqn_update_cases() -> list[Case]:
     return [
         _update_case("plain DQN, 1-step, target network held still (tau = 1)", 0,
                      "the memory holds terminated AND truncated transitions: only "
-                     "terminated stops the bootstrap"),
+                     "terminated stops the bootstrap", group="terminated vs truncated"),
         _update_case("Double DQN", 1, "config.double: a* = argmax_a Q_online(s', a), rated "
-                     "by target_net", double=True),
+                     "by target_net", double=True, group="Double DQN"),
         _update_case("3-step transitions", 2, "batch.n_steps holds n: discount by gamma ** n",
-                     max_n=3, double=True),
+                     max_n=3, double=True, group="n-step discount"),
         _update_case("soft target updates, tau = 0.1", 3,
-                     "after the step: theta' <- tau theta + (1 - tau) theta'", tau=0.1),
+                     "after the step: theta' <- tau theta + (1 - tau) theta'", tau=0.1,
+                     group="soft target updates"),
         _update_case("the clipping bites: max_grad_norm = 0.05", 4,
                      "clip_grad_norm_ between backward() and step(); its return value is the "
-                     "norm before clipping", max_grad_norm=0.05),
+                     "norm before clipping", max_grad_norm=0.05, group="gradient clipping"),
         _update_case("squared loss, no clipping", 5,
                      "config.loss == 'mse'; with max_grad_norm = 0 nothing is clipped and "
-                     "grad_norm is NaN", loss="mse", max_grad_norm=0.0),
+                     "grad_norm is NaN", loss="mse", max_grad_norm=0.0, group="squared loss"),
         _update_case("ten transitions, a minibatch of 32", 6,
                      "sampling is with replacement: replay.sample(config.batch_size) may "
                      "return a transition several times", size=10, capacity=64,
-                     batch_size=32),
+                     batch_size=32, group="batch shapes"),
         _update_case("the course's CartPole recipe: Double, 3-step, tau = 0.01", 7,
-                     double=True, max_n=3, tau=0.01, gamma=0.99, batch_size=16),
+                     double=True, max_n=3, tau=0.01, gamma=0.99, batch_size=16,
+                     group="the course's recipe"),
+        _update_case("gamma = 0: the target is the reward", 8,
+                     "with gamma = 0 every target is r, terminated or not", gamma=0.0,
+                     group="gamma 0 and 1"),
+        _update_case("gamma = 1, Double DQN, 3-step", 9,
+                     "with gamma = 1 nothing is discounted: only terminated stops the "
+                     "bootstrap", gamma=1.0, double=True, max_n=3, group="gamma 0 and 1"),
     ]
 
 
@@ -1179,7 +1267,10 @@ EXERCISES = [
              _dueling_cases, _dueling_random),
     Exercise("dqn_loss", LESSON, dqn_loss, _call_dqn_loss, _compare_dqn_loss, _dqn_loss_cases,
              _dqn_loss_random),
+    # The update calls the targets (and may call the loss) of the earlier exercises: a mistake
+    # in one of them is charged there; what it only logs (its metrics) is a third.
     Exercise("dqn_update", LESSON, dqn_update, _call_dqn_update, _compare_dqn_update,
-             _dqn_update_cases, _dqn_update_random),
+             _dqn_update_cases, _dqn_update_random, logged_share=1 / 3,
+             graded_with=("dqn_target", "double_dqn_target", "dqn_loss")),
     *QUESTIONS,
 ]
