@@ -14,6 +14,7 @@ message, so no hint about discounting follows a dtype error.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections.abc import Callable
 from typing import Any
@@ -515,14 +516,30 @@ def _policy_grad_scale(want: dict) -> Callable[[float], str]:
     return rule
 
 
+_VARIANT_RUNS: dict[tuple[str, str], dict] = {}
+"""The runs of the reference's variants by (what the variant is, case inputs): deterministic,
+so each is run once however many submissions a case explains."""
+
+
+def _variant_run(key: str, variant: Callable[..., Any], inputs: dict) -> dict:
+    index = (key, json.dumps(inputs, sort_keys=True))
+    if index not in _VARIANT_RUNS:
+        if len(_VARIANT_RUNS) >= 1024:
+            _VARIANT_RUNS.clear()
+        _VARIANT_RUNS[index] = _call_reinforce_iteration(variant, inputs)
+    return _VARIANT_RUNS[index]
+
+
 def _diagnose_policy_grad(case: Case, expected: dict, got: dict, index: int) -> str:
     want, have = expected["iterations"][index], got["iterations"][index]
     first_only = {**case.inputs, "iterations": 1}
 
     def slip() -> str | None:  # the slips are tried on the first iteration only
-        return first_slip(_policy_variants(case.inputs["config"]),
-                          lambda variant: _call_reinforce_iteration(
-                              variant, first_only)["iterations"][0]["policy_grad"],
+        variants = [((variant, explanation), explanation)
+                    for variant, explanation in _policy_variants(case.inputs["config"])]
+        return first_slip(variants,
+                          lambda named: _variant_run(named[1], named[0], first_only)
+                          ["iterations"][0]["policy_grad"],
                           matches=lambda grad: close(have["policy_grad"], grad))
 
     return diagnose_gradient(
@@ -672,7 +689,7 @@ def _compare_reinforce_iteration(case: Case, expected: dict,
     references = [expected]
     if case.inputs["config"].get("normalize_advantages"):
         # Standardising with the population std (torch.std(correction=0), np.std) is right too.
-        alternative = _call_reinforce_iteration(_population_std_iteration, case.inputs)
+        alternative = _variant_run("population std", _population_std_iteration, case.inputs)
         if _iteration_difference(case, alternative, got) is None:
             return None
         references.append(alternative)
