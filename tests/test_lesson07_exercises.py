@@ -1,6 +1,8 @@
 """Lesson 07's exercises: the references and independent solutions pass, and for every exercise
-at least three typical wrong implementations fail the visible check with their own diagnosis
-and lose points with the grader's own judging code."""
+at least five typical wrong implementations fail the visible check with their own diagnosis
+and keep at most a quarter of the points under the grader's own judging code and scoring rule;
+an update that only logs wrong keeps two thirds, and a mistake in a building block is charged
+on the building block alone."""
 
 import numpy as np
 import pytest
@@ -10,7 +12,10 @@ from exercise_checking import (
     assert_diagnosed,
     assert_each_wrong_answer_explained,
     assert_full_marks,
+    assert_logged_mistake,
     assert_reference_passes,
+    grader_score,
+    report,
 )
 
 from rlcourse.algos import ddpg, td3
@@ -92,6 +97,8 @@ def make_polyak(rule="right", in_place=True, no_grad=True):
                     new = (1 - tau) * o + tau * t
                 elif rule == "copy":
                     new = o.clone()
+                elif rule == "no factor":
+                    new = tau * o + t
                 else:
                     new = tau * o + (1 - tau) * t
                 if rule == "online":
@@ -289,6 +296,7 @@ def test_an_actor_step_on_the_smaller_critic_is_told_so():
     (make_polyak(rule="online"), ["you changed online_net"]),
     (make_polyak(in_place=False), ["target_net did not change", "in place"]),
     (make_polyak(no_grad=False), ["torch.no_grad()"]),
+    (make_polyak(rule="no factor"), ["the target's own weight is missing its factor"]),
 ])
 def test_polyak_slips_are_diagnosed(fn, phrases):
     assert_diagnosed("polyak_update", fn, *phrases)
@@ -397,3 +405,135 @@ def test_the_numeric_answers_are_what_the_code_gives():
     assert -1 + 0.9 * min(-10.0, -12.0) == pytest.approx(-11.8)
     # q_smoothing_clip: bounds [-2, 2], c = 0.5 of half the range.
     assert 0.5 * (2 - (-2)) / 2 == 1.0
+
+
+# --- the findings of issue #36 -------------------------------------------------------------------
+
+def test_an_unexplained_target_prints_the_case_s_hint_once():
+    def shifted(sample, learner, config):
+        return make_target()(sample, learner, config) + 0.1
+
+    assert_diagnosed("ddpg_target", shifted, "y_0 should be", hint=True)
+    assert_diagnosed("td3_target", shifted, "y_0 should be", hint=True)
+
+
+def test_an_in_place_lerp_polyak_step_gets_full_marks():
+    def polyak_update(target_net, online_net, tau):
+        with torch.no_grad():
+            for t, o in zip(target_net.parameters(), online_net.parameters(), strict=True):
+                t.lerp_(o, tau)
+
+    assert_full_marks("polyak_update", polyak_update)
+
+
+def test_every_group_of_cases_is_named():
+    rng = np.random.default_rng(0)
+    for name in ("ddpg_target", "td3_target", "actor_step", "polyak_update", "ddpg_update"):
+        exercise = get_exercise(name)
+        cases = exercise.cases() + exercise.random_cases(rng)
+        assert all(c.group for c in cases), name
+        assert len({c.group for c in cases}) >= 4, name
+        assert {c.group for c in exercise.random_cases(rng)} == {"random cases"}
+
+
+def test_the_update_is_graded_with_its_building_blocks_and_a_logged_part():
+    exercise = get_exercise("ddpg_update")
+    assert set(exercise.graded_with) == {"ddpg_target", "td3_target", "actor_step",
+                                         "polyak_update"}
+    assert exercise.logged_share == pytest.approx(1 / 3)
+
+
+UPDATE_AS_IN_THE_NOTEBOOK = """
+def ddpg_update(sample, learner, actor_optimizer, critic_optimizer, config, update_actor):
+    with torch.no_grad():
+        targets = td3_target(sample, learner, config)
+    q_values = [critic(sample.obs, sample.actions) for critic in learner.critics]
+    critic_loss = sum(((q - targets) ** 2).mean() for q in q_values)
+    critic_optimizer.zero_grad()
+    critic_loss.backward()
+    critic_optimizer.step()
+    metrics = {"critic_loss": critic_loss.item(), "q": q_values[0].mean().item()}
+    if update_actor:
+        metrics["actor_loss"] = actor_step(sample, learner, actor_optimizer, critic_optimizer)
+        polyak_update(learner.actor_target, learner.actor, config.tau)
+        polyak_update(learner.critic_targets, learner.critics, config.tau)
+    return metrics
+"""
+
+
+def notebook_update(**blocks):
+    """The solution's update in a namespace of its own, calling the building blocks by name
+    as in the student's notebook (the grader binds the references to those names)."""
+    namespace = {"torch": torch, "td3_target": make_target(), "actor_step": make_actor_step(),
+                 "polyak_update": make_polyak(), **blocks}
+    exec(UPDATE_AS_IN_THE_NOTEBOOK, namespace)  # noqa: S102  (the test's own source)
+    return namespace["ddpg_update"]
+
+
+def test_the_notebook_s_update_gets_full_marks():
+    assert_full_marks("ddpg_update", notebook_update())
+
+
+@pytest.mark.parametrize("blocks, phrase", [
+    ({"td3_target": make_target(done="both")}, "truncated transitions were treated"),
+    ({"actor_step": make_actor_step(sign=1.0)}, "the actor's loss has the wrong sign"),
+    ({"polyak_update": make_polyak(rule="swapped")}, "Polyak averaging is reversed"),
+])
+def test_a_building_block_s_mistake_is_charged_once(blocks, phrase):
+    """The visible check runs the student's own pieces and names the mistake; the grader runs
+    the update with the reference building blocks, so the update keeps its points."""
+    fn = notebook_update(**blocks)
+    text = report("ddpg_update", fn)
+    assert text.startswith("✗") and phrase in text, text
+    assert grader_score("ddpg_update", fn) == 1.0
+
+
+def logging(q="before", actor="before"):
+    """The trainer's update, logging Q or the actor's loss after the step."""
+    update = make_update()
+
+    def ddpg_update(sample, learner, actor_optimizer, critic_optimizer, config, update_actor):
+        metrics = update(sample, learner, actor_optimizer, critic_optimizer, config,
+                         update_actor)
+        with torch.no_grad():
+            if q == "after":
+                metrics["q"] = learner.critics[0](sample.obs, sample.actions).mean().item()
+            if actor == "after" and update_actor:
+                metrics["actor_loss"] = -learner.critics[0](
+                    sample.obs, learner.actor(sample.obs)).mean().item()
+        return metrics
+
+    return ddpg_update
+
+
+def test_an_update_that_logs_q_after_the_step_loses_only_the_logged_part():
+    assert_logged_mistake("ddpg_update", logging(q="after"), "metrics['q'] should be",
+                          "after the critic's step")
+
+
+def test_an_update_that_logs_the_actor_loss_after_its_step_loses_only_the_logged_part():
+    assert_logged_mistake("ddpg_update", logging(actor="after"), "metrics['actor_loss']",
+                          "the actor's loss after its step")
+
+
+def test_metrics_logged_another_way_within_tolerance_get_full_marks():
+    """Q from its own forward pass before the step, the loss as a sum of floats."""
+    def ddpg_update(sample, learner, actor_optimizer, critic_optimizer, config, update_actor):
+        with torch.no_grad():
+            y = make_target()(sample, learner, config)
+            q_before = learner.critics[0](sample.obs, sample.actions).double().mean().item()
+        losses = [torch.nn.functional.mse_loss(c(sample.obs, sample.actions), y)
+                  for c in learner.critics]
+        critic_optimizer.zero_grad()
+        torch.stack(losses).sum().backward()
+        critic_optimizer.step()
+        metrics = {"critic_loss": sum(loss.item() for loss in losses), "q": q_before}
+        if update_actor:
+            metrics["actor_loss"] = make_actor_step()(sample, learner, actor_optimizer,
+                                                      critic_optimizer)
+            for target, online in ((learner.actor_target, learner.actor),
+                                   (learner.critic_targets, learner.critics)):
+                make_polyak()(target, online, config.tau)
+        return metrics
+
+    assert_full_marks("ddpg_update", ddpg_update)

@@ -22,6 +22,7 @@ slip is switched on; the slip that reproduces the student's numbers is the diagn
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import Any, TypedDict, cast
@@ -52,7 +53,15 @@ from rlcourse.exercises.harness import (
     update_case,
 )
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
-from rlcourse.exercises.spec import Case, Exercise, WrongOutput, compare_tensors, tensor_to_plain
+from rlcourse.exercises.spec import (
+    LOGGED,
+    Case,
+    Diagnosis,
+    Exercise,
+    WrongOutput,
+    compare_tensors,
+    tensor_to_plain,
+)
 from rlcourse.networks import DeterministicActor, DeterministicActorSpec, QCritic
 from rlcourse.replay import ReplaySample
 from rlcourse.threads import torch_threads
@@ -235,7 +244,11 @@ TD3_SLIPS: list[tuple[dict, str]] = [
 
 
 def _diagnose_target(case: Case, expected: dict, got: dict, slips: list[tuple[dict, str]],
-                     call: Callable[..., dict]) -> str | None:
+                     call: Callable[..., dict],
+                     note: Callable[[], str | None] | None = None) -> str | None:
+    """The first difference, explained by the slip that reproduces it; else followed by
+    ``note()`` (when given and not None) and by the hint, printed once: the case's own is
+    added by the check's report, the general one here when the case has none."""
     message = compare_tensors(expected, got, label=lambda j: f"y_{j}", check_dtype=False)
     if message is None:
         return None
@@ -249,9 +262,13 @@ def _diagnose_target(case: Case, expected: dict, got: dict, slips: list[tuple[di
                                                               rtol=1e-4))
     if explanation is not None:
         return f"{message} ({explanation})"
-    hint = case.hint or ("y = r + gamma (1 - terminated) min_i Q_wi'(s', a'), a' from the "
-                         "target actor (smoothed when config.target_policy_noise > 0)")
-    return f"{message}\n  hint:   {hint}"
+    extra = note() if note is not None else None
+    if extra is not None:
+        message += f"\n  note:   {extra}"
+    if case.hint:  # the report prints it after the message
+        return message
+    return (f"{message}\n  hint:   y = r + gamma (1 - terminated) min_i Q_wi'(s', a'), a' from "
+            "the target actor (smoothed when config.target_policy_noise > 0)")
 
 
 def _compare_ddpg_target(case: Case, expected: dict, got: dict) -> str | None:
@@ -259,36 +276,43 @@ def _compare_ddpg_target(case: Case, expected: dict, got: dict) -> str | None:
 
 
 def _compare_td3_target(case: Case, expected: dict, got: dict) -> str | None:
-    message = _diagnose_target(case, expected, got, TD3_SLIPS + BOOTSTRAP_SLIPS,
-                               _call_td3_target)
-    if (message is not None and "hint:" in message
-            and case.inputs["config"].get("target_policy_noise", 0) > 0):
-        # the right formula with other random numbers
+    def other_noise() -> str | None:
+        """Unexplained with smoothing on: most likely the right formula with other random
+        numbers."""
+        if case.inputs["config"].get("target_policy_noise", 0) <= 0:
+            return None
         variant = _call_td3_target(_target_with(smoothing=False), case.inputs)
-        if not close(variant["values"], got["values"], rtol=1e-4):
-            message += ("\n  note:   the noise must be the trainer's: draw it once, with "
-                        "torch.randn_like(next_actions), and draw nothing else")
-    return message
+        if close(variant["values"], got["values"], rtol=1e-4):
+            return None
+        return ("the noise must be the trainer's: draw it once, with "
+                "torch.randn_like(next_actions), and draw nothing else")
+
+    return _diagnose_target(case, expected, got, TD3_SLIPS + BOOTSTRAP_SLIPS, _call_td3_target,
+                            other_noise)
 
 
 def _target_case(name: str, seed: int, batch_size: int = 6, gamma: float = 0.99,
                  low: list | None = None, high: list | None = None, obs_dim: int = 3,
-                 hint: str = "", **config: Any) -> Case:
+                 hint: str = "", group: str = "", **config: Any) -> Case:
     low, high = low or [-2.0], high or [2.0]
     return Case(name, {"seed": seed, "batch_size": batch_size, "obs_dim": obs_dim,
-                       "low": low, "high": high, "config": {"gamma": gamma, **config}}, hint)
+                       "low": low, "high": high, "config": {"gamma": gamma, **config}}, hint,
+                group)
 
 
 def _ddpg_target_cases() -> list[Case]:
     return [
         _target_case("terminated and truncated transitions", 0,
-                     hint="row 0 is terminated (y = r), row 1 truncated (it bootstraps)"),
-        _target_case("gamma = 0.9, a larger batch", 1, batch_size=12, gamma=0.9),
-        _target_case("gamma = 0: the target is the reward", 2, gamma=0.0),
-        _target_case("gamma = 1", 3, gamma=1.0),
+                     hint="row 0 is terminated (y = r), row 1 truncated (it bootstraps)",
+                     group="terminated vs truncated"),
+        _target_case("gamma = 0.9, a larger batch", 1, batch_size=12, gamma=0.9,
+                     group="batch shapes"),
+        _target_case("gamma = 0: the target is the reward", 2, gamma=0.0,
+                     group="gamma 0 and 1"),
+        _target_case("gamma = 1", 3, gamma=1.0, group="gamma 0 and 1"),
         _target_case("two action dimensions with other bounds", 4, low=[-1.0, 0.0],
-                     high=[1.0, 5.0], obs_dim=5),
-        _target_case("one transition (terminated)", 5, batch_size=1),
+                     high=[1.0, 5.0], obs_dim=5, group="action dimensions and bounds"),
+        _target_case("one transition (terminated)", 5, batch_size=1, group="length 1"),
     ]
 
 
@@ -300,7 +324,7 @@ def _ddpg_target_random(rng: np.random.Generator) -> list[Case]:
                                   batch_size=int(rng.integers(1, 33)),
                                   gamma=float(rng.choice([0.0, 0.5, 0.9, 0.99, 1.0])),
                                   low=[-1.0 - float(k)] * dims, high=[1.0 + float(k)] * dims,
-                                  obs_dim=int(rng.integers(1, 9))))
+                                  obs_dim=int(rng.integers(1, 9)), group="random cases"))
     return cases
 
 
@@ -323,20 +347,25 @@ def _td3_target_cases() -> list[Case]:
                        "target_noise_clip": 0.5}
     return [
         _target_case("TD3: two critics, smoothing 0.2 clipped at 0.5", 0, **td3,
+                     group="TD3's target",
                      hint="a' = clip(mu'(s') + clip(eps, -c h, c h), low, high), "
                           "eps ~ N(0, (sigma h)^2), h = half range; y takes the smaller "
                           "of the two target critics"),
         _target_case("clipped double-Q alone (no smoothing)", 1, clipped_double_q=True,
-                     hint="min over learner.critic_targets"),
-        _target_case("smoothing alone, one critic", 2, target_policy_noise=0.2),
+                     hint="min over learner.critic_targets", group="clipped double-Q"),
+        _target_case("smoothing alone, one critic", 2, target_policy_noise=0.2,
+                     group="target smoothing"),
         _target_case("large noise: both clips bite", 3, clipped_double_q=True,
+                     group="the noise clip and the action clip",
                      target_policy_noise=1.0, target_noise_clip=0.5, batch_size=16,
                      hint="the noise is clipped to +-c h, then the action to [low, high]"),
         _target_case("two action dimensions, bounds [-1, 1] and [0, 10]", 4, low=[-1.0, 0.0],
                      high=[1.0, 10.0], obs_dim=4, batch_size=10, **td3,
+                     group="action dimensions and bounds",
                      hint="sigma and c are fractions of each dimension's half range"),
-        _target_case("gamma = 1, one transition", 5, batch_size=1, gamma=1.0, **td3),
-        _target_case("DDPG's settings: one critic, no smoothing", 6),
+        _target_case("gamma = 1, one transition", 5, batch_size=1, gamma=1.0, **td3,
+                     group="gamma 1 and length 1"),
+        _target_case("DDPG's settings: one critic, no smoothing", 6, group="DDPG's settings"),
     ]
 
 
@@ -352,7 +381,7 @@ def _td3_target_random(rng: np.random.Generator) -> list[Case]:
             gamma=float(rng.choice([0.5, 0.9, 0.99, 1.0])), low=low, high=high,
             obs_dim=int(rng.integers(1, 9)), clipped_double_q=bool(rng.random() < 0.8),
             target_policy_noise=float(rng.choice([0.0, 0.2, 0.5, 1.0])),
-            target_noise_clip=float(rng.choice([0.3, 0.5]))))
+            target_noise_clip=float(rng.choice([0.3, 0.5])), group="random cases"))
     return cases
 
 
@@ -518,21 +547,24 @@ def _same_actor_run(a: dict, b: dict, upto: int) -> bool:
 
 def _actor_case(name: str, seed: int, steps: int = 3, batch_size: int = 8, lr: float = 1e-2,
                 low: list | None = None, high: list | None = None, obs_dim: int = 3,
-                hint: str = "", **config: Any) -> Case:
+                hint: str = "", group: str = "", **config: Any) -> Case:
     return Case(name, {"seed": seed, "steps": steps, "batch_size": batch_size, "lr": lr,
                        "obs_dim": obs_dim, "low": low or [-2.0], "high": high or [2.0],
-                       "config": config}, hint)
+                       "config": config}, hint, group)
 
 
 def _actor_step_cases() -> list[Case]:
     return [
         _actor_case("one critic, three steps", 0,
-                    hint="loss = -critics[0](obs, actor(obs)).mean(); only the actor steps"),
-        _actor_case("two critics (TD3): the actor follows the first", 1, clipped_double_q=True),
+                    hint="loss = -critics[0](obs, actor(obs)).mean(); only the actor steps",
+                    group="one critic"),
+        _actor_case("two critics (TD3): the actor follows the first", 1, clipped_double_q=True,
+                    group="two critics (TD3)"),
         _actor_case("two action dimensions, a larger minibatch", 2, batch_size=32,
-                    low=[-1.0, 0.0], high=[1.0, 4.0], obs_dim=5),
-        _actor_case("one transition, five steps", 3, steps=5, batch_size=1),
-        _actor_case("a larger step size", 4, lr=5e-2, clipped_double_q=True),
+                    low=[-1.0, 0.0], high=[1.0, 4.0], obs_dim=5, group="batch shapes"),
+        _actor_case("one transition, five steps", 3, steps=5, batch_size=1, group="length 1"),
+        _actor_case("a larger step size", 4, lr=5e-2, clipped_double_q=True,
+                    group="two critics (TD3)"),
     ]
 
 
@@ -541,7 +573,8 @@ def _actor_step_random(rng: np.random.Generator) -> list[Case]:
                         steps=int(rng.integers(1, 5)), batch_size=int(rng.integers(1, 33)),
                         lr=float(rng.choice([1e-3, 1e-2, 3e-2])),
                         obs_dim=int(rng.integers(1, 7)),
-                        clipped_double_q=bool(rng.random() < 0.5)) for k in range(3)]
+                        clipped_double_q=bool(rng.random() < 0.5), group="random cases")
+            for k in range(3)]
 
 
 # --- polyak_update(target_net, online_net, tau) -> None ----------------------------------------
@@ -638,20 +671,23 @@ def _compare_polyak(case: Case, expected: dict, got: dict) -> str | None:
 
 
 def _polyak_case(name: str, seed: int, tau: float, kind: str = "critic", calls: int = 1,
-                 obs_dim: int = 3, hint: str = "") -> Case:
+                 obs_dim: int = 3, hint: str = "", group: str = "") -> Case:
     return Case(name, {"seed": seed, "tau": tau, "kind": kind, "calls": calls,
-                       "obs_dim": obs_dim}, hint)
+                       "obs_dim": obs_dim}, hint, group)
 
 
 def _polyak_cases() -> list[Case]:
     return [
         _polyak_case("tau = 0.1, a critic", 0, 0.1,
-                     hint="theta' <- 0.1 theta + 0.9 theta'"),
-        _polyak_case("tau = 0.005 (the trainer's), three updates in a row", 1, 0.005, calls=3),
-        _polyak_case("tau = 1: a copy", 2, 1.0),
-        _polyak_case("an actor (its bounds are buffers, not parameters)", 3, 0.2, kind="actor"),
-        _polyak_case("two critics in a ModuleList (TD3)", 4, 0.05, kind="critics", calls=2),
-        _polyak_case("tau = 0.5", 5, 0.5),
+                     hint="theta' <- 0.1 theta + 0.9 theta'", group="tau between 0 and 1"),
+        _polyak_case("tau = 0.005 (the trainer's), three updates in a row", 1, 0.005, calls=3,
+                     group="repeated updates"),
+        _polyak_case("tau = 1: a copy", 2, 1.0, group="tau 1"),
+        _polyak_case("an actor (its bounds are buffers, not parameters)", 3, 0.2, kind="actor",
+                     group="network kinds"),
+        _polyak_case("two critics in a ModuleList (TD3)", 4, 0.05, kind="critics", calls=2,
+                     group="network kinds"),
+        _polyak_case("tau = 0.5", 5, 0.5, group="tau between 0 and 1"),
     ]
 
 
@@ -659,7 +695,8 @@ def _polyak_random(rng: np.random.Generator) -> list[Case]:
     return [_polyak_case(f"random networks {k + 1}", int(rng.integers(2**31)),
                          float(rng.choice([0.001, 0.005, 0.05, 0.3, 1.0])),
                          kind=str(rng.choice(["critic", "actor", "critics"])),
-                         calls=int(rng.integers(1, 4)), obs_dim=int(rng.integers(1, 9)))
+                         calls=int(rng.integers(1, 4)), obs_dim=int(rng.integers(1, 9)),
+                         group="random cases")
             for k in range(4)]
 
 
@@ -673,7 +710,8 @@ def _update_with(target: dict | None = None, critic_actions: str = "replay",
                  critic_zero_grad: bool = True, actor: dict | None = None,
                  respect_update_actor: bool = True, polyak: str = "both",
                  polyak_every_update: bool = False, tau_swapped: bool = False,
-                 q_metric: str = "before") -> Callable[..., dict[str, float]]:
+                 q_metric: str = "before",
+                 actor_metric: str = "before") -> Callable[..., dict[str, float]]:
     """``ddpg_update`` with the slips the check recognises, each behind a switch.
 
     With the defaults it computes what ``rlcourse.algos.ddpg.ddpg_update`` computes (the tests
@@ -682,7 +720,8 @@ def _update_with(target: dict | None = None, critic_actions: str = "replay",
     "sum", "mean" (of the critics' losses), "huber" or "half"; ``train_critics``: "all" or
     "first"; ``order``: "critic first", "actor first" or "joint" (one backward of both losses);
     ``polyak``: "both", "actor" (only the actor's target), "critics" or "none"; ``q_metric``:
-    "before" or "after" the critic's step.
+    "before" or "after" the critic's step; ``actor_metric``: the actor's loss "before" its
+    step (what ``actor_step`` returns) or "after" it.
     """
     target_fn = _target_with(**(target or {}))
     actor_fn = _actor_step_with(**(actor or {}))
@@ -724,6 +763,9 @@ def _update_with(target: dict | None = None, critic_actions: str = "replay",
         metrics.update({"critic_loss": loss.item(), "q": q_first.mean().item()})
         if order == "critic first" and move_actor:
             metrics["actor_loss"] = actor_fn(sample, learner, actor_optimizer, critic_optimizer)
+            if actor_metric == "after":
+                with torch.no_grad():
+                    metrics["actor_loss"] = actor_loss(learner, sample.obs).item()
         if move_actor or polyak_every_update:
             tau = 1.0 - config.tau if tau_swapped else config.tau
             if polyak in ("both", "actor") and tau > 0:  # tau = 0 leaves the targets alone
@@ -833,8 +875,6 @@ def _update_variants(inputs: dict) -> list[tuple[Callable[..., Any], str]]:
                              "critics"),
         ({"tau_swapped": True}, "the Polyak averaging is reversed: theta' <- tau theta + "
                                 "(1 - tau) theta' with tau = config.tau"),
-        ({"q_metric": "after"}, "metrics['q'] should be the mean of Q_w1(s_j, a_j) over the "
-                                "minibatch, computed before the critic's step"),
     ]
     if two:
         variants[:0] = [
@@ -916,7 +956,34 @@ def _diagnose_update(case: Case, expected: dict, got: dict, index: int, detail: 
                                   "averaging of both kinds of target network (exercise 4)")
 
 
-def _compare_ddpg_update(case: Case, expected: dict, got: dict) -> str | None:
+LOGGED_SLIPS: list[tuple[dict, str, str]] = [
+    ({"q_metric": "after"}, "q",
+     "yours is the mean Q after the critic's step: take it from the Q values of the critic's "
+     "loss, before critic_optimizer.step()"),
+    ({"actor_metric": "after"}, "actor_loss",
+     "yours is the actor's loss after its step: log what actor_step returns, the loss it "
+     "stepped on"),
+]
+
+
+def _logged_slip(case: Case, got: dict, index: int, key: str) -> str:
+    """`` (<explanation>)`` of the first logging slip that gives the student's metric ``key``
+    at update ``index`` (the run is the trainer's, so a rerun with the slip shows it)."""
+    have = got["updates"][index]["metrics"][key]
+    for switches, slip_key, explanation in LOGGED_SLIPS:
+        if slip_key != key:
+            continue
+        variant = _call_ddpg_update(_update_with(**switches),
+                                    {**case.inputs, "updates": index + 1})
+        if math.isclose(variant["updates"][index]["metrics"][key], have, rel_tol=1e-4,
+                        abs_tol=1e-5):
+            return f" ({explanation})"
+    return ""
+
+
+def _compare_ddpg_update(case: Case, expected: dict, got: dict) -> str | Diagnosis | None:
+    """What the update computes first (step counts, every gradient, the final parameters),
+    then what it logs: a metric that alone differs is a ``Diagnosis`` of the logged part."""
     for index, (want, have) in enumerate(zip(expected["updates"], got["updates"],
                                              strict=True)):
         where = f"update {index + 1} (update_actor {want['update_actor']})"
@@ -935,16 +1002,24 @@ def _compare_ddpg_update(case: Case, expected: dict, got: dict) -> str | None:
                      else "the actor's")
             return _diagnose_update(case, expected, got, index,
                                     f"{where}: {which} gradient differs from the trainer's")
-        message = metrics_differ(want["metrics"], have["metrics"], METRIC_MEANINGS,
-                                 rtol=1e-4, atol=1e-5, digits=5)
-        if message is not None:
-            return f"{where}: {message}"
-    return final_parameters(
+    message = final_parameters(
         expected, got, [(name, name) for name in NETWORKS],
         lambda name, difference: _diagnose_update(
             case, expected, got, len(expected["updates"]) - 1,
             f"the final parameters of {NETWORKS[name]} differ from the trainer's ({difference})",
             final=True))
+    if message is not None:
+        return message
+    for index, (want, have) in enumerate(zip(expected["updates"], got["updates"],
+                                             strict=True)):
+        message = metrics_differ(want["metrics"], have["metrics"], METRIC_MEANINGS,
+                                 rtol=1e-4, atol=1e-5, digits=5)
+        if message is not None:
+            key = next(k for k, _ in METRIC_MEANINGS
+                       if k in want["metrics"] and message.startswith(f"metrics[{k!r}]"))
+            return Diagnosis(f"update {index + 1} (update_actor {want['update_actor']}): "
+                             f"{message}{_logged_slip(case, got, index, key)}", LOGGED)
+    return None
 
 
 UPDATE_DEFAULTS = {"batch_size": 16, "gamma": 0.99, "tau": 0.05, "actor_learning_rate": 1e-2,
@@ -953,9 +1028,10 @@ UPDATE_DEFAULTS = {"batch_size": 16, "gamma": 0.99, "tau": 0.05, "actor_learning
 
 def _update_case(name: str, seed: int, updates: int = 4, memory: int = 40,
                  low: list | None = None, high: list | None = None, obs_dim: int = 3,
-                 **config: Any) -> Case:
-    return update_case(name, UPDATE_DEFAULTS, config, seed=seed, updates=updates,
-                       memory=memory, obs_dim=obs_dim, low=low or [-2.0], high=high or [2.0])
+                 group: str = "", **config: Any) -> Case:
+    return dataclasses.replace(
+        update_case(name, UPDATE_DEFAULTS, config, seed=seed, updates=updates, memory=memory,
+                    obs_dim=obs_dim, low=low or [-2.0], high=high or [2.0]), group=group)
 
 
 TD3_SWITCHES: _TD3Switches = {"clipped_double_q": True, "policy_delay": 2,
@@ -964,17 +1040,22 @@ TD3_SWITCHES: _TD3Switches = {"clipped_double_q": True, "policy_delay": 2,
 
 def _ddpg_update_cases() -> list[Case]:
     return [
-        _update_case("DDPG: one critic, the actor and targets on every update", 0, updates=3),
-        _update_case("TD3: two critics, policy delay 2, target smoothing", 1, **TD3_SWITCHES),
-        _update_case("clipped double-Q alone", 2, updates=3, clipped_double_q=True),
-        _update_case("policy delay 3 alone, six updates", 3, updates=6, policy_delay=3),
+        _update_case("DDPG: one critic, the actor and targets on every update", 0, updates=3,
+                     group="DDPG"),
+        _update_case("TD3: two critics, policy delay 2, target smoothing", 1, **TD3_SWITCHES,
+                     group="TD3"),
+        _update_case("clipped double-Q alone", 2, updates=3, clipped_double_q=True,
+                     group="clipped double-Q"),
+        _update_case("policy delay 3 alone, six updates", 3, updates=6, policy_delay=3,
+                     group="policy delay"),
         _update_case("smoothing alone, two action dimensions with bounds [-1, 1] and [0, 4]",
                      4, updates=3, low=[-1.0, 0.0], high=[1.0, 4.0], obs_dim=5,
-                     target_policy_noise=0.5),
+                     target_policy_noise=0.5, group="target smoothing and action bounds"),
         _update_case("TD3 with gamma = 1 and tau = 1 (the targets copy)", 5, gamma=1.0,
-                     tau=1.0, **TD3_SWITCHES),
+                     tau=1.0, **TD3_SWITCHES, group="gamma 1 and tau 1"),
         _update_case("TD3, minibatches of 1 and other step sizes", 6, batch_size=1,
-                     actor_learning_rate=3e-3, critic_learning_rate=3e-2, **TD3_SWITCHES),
+                     actor_learning_rate=3e-3, critic_learning_rate=3e-2, **TD3_SWITCHES,
+                     group="length 1"),
     ]
 
 
@@ -990,7 +1071,7 @@ def _ddpg_update_random(rng: np.random.Generator) -> list[Case]:
             clipped_double_q=bool(rng.random() < 0.6),
             policy_delay=int(rng.integers(1, 4)),
             target_policy_noise=float(rng.choice([0.0, 0.2, 0.5])),
-            target_noise_clip=float(rng.choice([0.3, 0.5]))))
+            target_noise_clip=float(rng.choice([0.3, 0.5])), group="random cases"))
     return cases
 
 
@@ -1057,6 +1138,7 @@ EXERCISES = [
     Exercise("polyak_update", LESSON, soft_update, _call_polyak, _compare_polyak,
              _polyak_cases, _polyak_random),
     Exercise("ddpg_update", LESSON, ddpg_update, _call_ddpg_update, _compare_ddpg_update,
-             _ddpg_update_cases, _ddpg_update_random),
+             _ddpg_update_cases, _ddpg_update_random, logged_share=1 / 3,
+             graded_with=("ddpg_target", "td3_target", "actor_step", "polyak_update")),
     *QUESTIONS,
 ]
