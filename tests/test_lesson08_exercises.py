@@ -1,6 +1,8 @@
 """Lesson 08's exercises: the references and independent solutions pass, and for every exercise
-at least three typical wrong implementations fail the visible check with their own diagnosis
-and lose points with the grader's own judging code."""
+at least five typical wrong implementations fail the visible check with their own diagnosis
+and keep at most a quarter of the points under the grader's own judging code and scoring rule;
+an update that only logs wrong keeps two thirds, and a mistake in a loss is charged on the
+loss's exercise alone."""
 
 import numpy as np
 import pytest
@@ -10,7 +12,9 @@ from exercise_checking import (
     assert_diagnosed,
     assert_each_wrong_answer_explained,
     assert_full_marks,
+    assert_logged_mistake,
     assert_reference_passes,
+    grader_score,
     report,
 )
 
@@ -25,7 +29,7 @@ NAMES = [e.name for e in exercises_for_lesson(LESSON)]
 # --- independent solutions, as a student would write them, with flags for the usual slips ----
 
 def make_surrogate(sign=-1.0, pick="min", clipped="ratio", ratio="exp", detach_old=True,
-                   keep_unclipped=True, reduce="mean"):
+                   keep_unclipped=True, reduce="mean", sides="both"):
     def clipped_surrogate_loss(log_probs, old_log_probs, advantages, clip_range):
         old = old_log_probs.detach() if detach_old else old_log_probs
         a = advantages.detach()
@@ -34,6 +38,7 @@ def make_surrogate(sign=-1.0, pick="min", clipped="ratio", ratio="exp", detach_o
                "divide": lambda: log_probs / old,
                "inverse": lambda: torch.exp(old - log_probs)}[ratio]()
         low, high = 1 - clip_range, 1 + clip_range
+        low, high = {"both": (low, high), "upper": (None, high), "lower": (low, None)}[sides]
         second = {"ratio": lambda: torch.clamp(rho, low, high) * a,
                   "advantage": lambda: rho * torch.clamp(a, low, high),
                   "product": lambda: torch.clamp(rho * a, low, high),
@@ -45,16 +50,23 @@ def make_surrogate(sign=-1.0, pick="min", clipped="ratio", ratio="exp", detach_o
 
 
 def make_value_loss(pick="max", around="old", zero_is_off=True, factor=1.0, reduce="mean",
-                    keep_unclipped=True, detach_returns=True):
+                    keep_unclipped=True, detach_returns=True, error="squared"):
     def clipped_value_loss(values, old_values, returns, clip_range_vf):
         r = returns.detach() if detach_returns else returns
         old = old_values.detach()
-        squared = (values - r) ** 2
+        def err(x):
+            return {"squared": lambda: x ** 2,
+                    "huber": lambda: torch.nn.functional.smooth_l1_loss(
+                        x, torch.zeros_like(x), reduction="none")}[error]()
+
+        squared = err(values - r)
         if clip_range_vf == 0 and zero_is_off:
             return factor * getattr(torch, reduce)(squared)
         centre = {"old": old, "returns": r}[around]
         clipped_values = centre + torch.clamp(values - centre, -clip_range_vf, clip_range_vf)
-        clipped = (clipped_values - r) ** 2
+        clipped = err(clipped_values - r)
+        if pick == "max of means":
+            return torch.max(squared.mean(), clipped.mean())
         if not keep_unclipped:
             chosen = clipped
         else:
@@ -64,7 +76,8 @@ def make_value_loss(pick="max", around="old", zero_is_off=True, factor=1.0, redu
 
 
 def make_update(shuffle="each epoch", use_valid=True, normalize="minibatch", recompute_old=False,
-                clip=True, zero_grad=True, skip_single=True, kl="schulman"):
+                clip=True, zero_grad=True, skip_single=True, kl="schulman", std="sample",
+                measured="before"):
     """A student's PPO update (about 35 lines); each flag plants one typical mistake."""
     surrogate, value_loss = make_surrogate(), make_value_loss()
 
@@ -105,7 +118,8 @@ def make_update(shuffle="each epoch", use_valid=True, normalize="minibatch", rec
                 pi_old = lp.detach() if recompute_old else old_lp[idx]
                 a = adv[idx]
                 if normalize == "minibatch" and config.normalize_advantage:
-                    a = (a - a.mean()) / (a.std() + 1e-8)
+                    spread = a.std() if std == "sample" else a.std(unbiased=False)
+                    a = (a - a.mean()) / (spread + 1e-8)
                 loss = (surrogate(lp, pi_old, a, config.clip_range)
                         + config.vf_coef * value_loss(v, old_v[idx], ret[idx],
                                                       config.clip_range_vf)
@@ -117,6 +131,8 @@ def make_update(shuffle="each epoch", use_valid=True, normalize="minibatch", rec
                     torch.nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
                 optimizer.step()
                 with torch.no_grad():
+                    if measured == "after":
+                        lp = model(o[idx])[0].log_prob(act[idx])
                     log_ratio = lp - pi_old
                     kls.append((-log_ratio if kl == "naive"
                                 else log_ratio.exp() - 1 - log_ratio).mean().item())
@@ -182,6 +198,8 @@ def test_surrogate_cases_hold_both_signs_both_sides_of_the_band_and_one_sample()
     (make_surrogate(ratio="inverse"), ["upside down"]),
     (make_surrogate(detach_old=False), ["gradient flows into old_log_probs"]),
     (make_surrogate(reduce="sum"), ["you summed over the 4 samples"]),
+    (make_surrogate(sides="upper"), ["only from above"]),
+    (make_surrogate(sides="lower"), ["only from below"]),
 ])
 def test_surrogate_slips_are_diagnosed(fn, phrases):
     assert_diagnosed("clipped_surrogate_loss", fn, *phrases)
@@ -232,6 +250,10 @@ def test_value_cases_hold_clip_off_both_directions_and_one_state():
     (make_value_loss(factor=0.5), ["you halved the loss"]),
     (make_value_loss(reduce="sum"), ["you summed over the 4 states"]),
     (make_value_loss(detach_returns=False), ["gradient flows into the returns"]),
+    (make_value_loss(error="huber"), ["the Huber loss"]),
+    (lambda values, old_values, returns, clip_range_vf: torch.nn.functional.smooth_l1_loss(
+        values, returns.detach()), ["the Huber loss"]),
+    (make_value_loss(pick="max of means"), ["the max of the two means"]),
 ])
 def test_value_loss_slips_are_diagnosed(fn, phrases):
     assert_diagnosed("clipped_value_loss", fn, *phrases)
@@ -274,7 +296,6 @@ def test_update_cases_hold_episode_ends_reset_rows_a_single_minibatch_and_the_cl
     (make_update(clip=False), ["the gradient was not clipped"]),
     (make_update(zero_grad=False), ["optimizer.zero_grad()"]),
     (make_update(skip_single=False), ["minibatch of one", "skip minibatches of fewer than 2"]),
-    (make_update(kl="naive"), ["metrics['approx_kl']", "mean(-log rho)"]),
 ])
 def test_update_slips_are_diagnosed(fn, phrases):
     assert_diagnosed("ppo_update", fn, *phrases)
@@ -336,3 +357,121 @@ def test_the_kl_question_s_estimator_is_kl_old_new():
     rho = new / old
     estimate = (old * ((rho - 1) - torch.log(rho))).sum()
     assert estimate.item() == pytest.approx((old * torch.log(old / new)).sum().item())
+
+
+# --- the findings of issue #36 -------------------------------------------------------------------
+
+def test_the_findings_are_not_told_another_mistake():
+    for fn, wrong in ((make_surrogate(sides="upper"), "you took the max"),
+                      (make_surrogate(sides="lower"), "you took the max"),
+                      (make_value_loss(error="huber"), "halved"),
+                      (make_value_loss(pick="max of means"), "only the clipped error")):
+        assert wrong not in report(fn.__name__, fn)
+
+
+def test_a_torch_where_surrogate_gets_full_marks():
+    def clipped_surrogate_loss(log_probs, old_log_probs, advantages, clip_range):
+        rho = torch.exp(log_probs - old_log_probs.detach())
+        a = advantages.detach()
+        objective = torch.where(a >= 0, torch.clamp(rho, max=1 + clip_range) * a,
+                                torch.clamp(rho, min=1 - clip_range) * a)
+        return -objective.mean()
+
+    assert_full_marks("clipped_surrogate_loss", clipped_surrogate_loss)
+
+
+def test_every_group_of_cases_is_named():
+    rng = np.random.default_rng(0)
+    for name in ("clipped_surrogate_loss", "clipped_value_loss", "ppo_update"):
+        exercise = get_exercise(name)
+        cases = exercise.cases() + exercise.random_cases(rng)
+        assert all(c.group for c in cases), name
+        assert len({c.group for c in cases}) >= 4, name
+        assert {c.group for c in exercise.random_cases(rng)} == {"random cases"}
+
+
+def test_the_update_is_graded_with_its_losses_and_a_logged_part():
+    exercise = get_exercise("ppo_update")
+    assert set(exercise.graded_with) == {"clipped_surrogate_loss", "clipped_value_loss"}
+    assert exercise.logged_share == pytest.approx(1 / 3)
+
+
+def test_advantages_standardised_by_the_population_std_get_full_marks():
+    assert_full_marks("ppo_update", make_update(std="population"))
+
+
+def test_an_update_that_logs_a_naive_kl_loses_only_the_logged_part():
+    assert_logged_mistake("ppo_update", make_update(kl="naive"), "metrics['approx_kl']",
+                          "mean(-log rho)")
+
+
+def test_an_update_that_measures_its_kl_after_the_step_loses_only_the_logged_part():
+    assert_logged_mistake("ppo_update", make_update(measured="after"), "metrics['approx_kl']",
+                          "measured after the minibatch's step")
+
+
+def test_a_loss_s_mistake_is_charged_once():
+    """A one-sided clip in the surrogate: the visible check of the update names it, and the
+    grader, which runs the update with the reference losses, gives the update full marks."""
+    namespace = {"np": np, "torch": torch, "clipped_surrogate_loss": make_surrogate(sides="upper"),
+                 "clipped_value_loss": make_value_loss()}
+    exec(UPDATE_AS_IN_THE_NOTEBOOK, namespace)  # noqa: S102  (the test's own source)
+    fn = namespace["ppo_update"]
+    text = report("ppo_update", fn)
+    assert text.startswith("✗"), text
+    assert grader_score("ppo_update", fn) == 1.0
+    namespace["clipped_surrogate_loss"] = make_surrogate()
+    assert report("ppo_update", fn).startswith("✓")
+
+
+UPDATE_AS_IN_THE_NOTEBOOK = """
+from rlcourse.advantages import generalized_advantages
+
+def ppo_update(model, optimizer, rollout, config):
+    steps, envs = rollout.rewards.shape
+    obs = rollout.obs.reshape((steps + 1) * envs, -1)
+    actions = rollout.actions.reshape(steps * envs)
+    with torch.no_grad():
+        distribution, old_values = model(obs[: steps * envs])
+        old_log_probs = distribution.log_prob(actions)
+        last_values = model.value(obs[steps * envs:])
+    all_values = torch.cat([old_values, last_values]).reshape(steps + 1, envs)
+    advantages = generalized_advantages(rollout.rewards, all_values, rollout.terminated,
+                                        rollout.truncated, config.gamma, config.gae_lambda,
+                                        rollout.valid)
+    returns = advantages + all_values[:-1]
+    keep = rollout.valid.reshape(-1)
+    obs, actions = obs[: steps * envs][keep], actions[keep]
+    old_log_probs, old_values = old_log_probs[keep], old_values[keep]
+    advantages, returns = advantages.reshape(-1)[keep], returns.reshape(-1)[keep]
+    size = len(obs)
+    for _ in range(config.n_epochs):
+        order = torch.randperm(size)
+        kls, clipped = [], []
+        for start in range(0, size, config.batch_size):
+            index = order[start:start + config.batch_size]
+            if len(index) < 2:
+                continue
+            distribution, values = model(obs[index])
+            log_probs = distribution.log_prob(actions[index])
+            a = advantages[index]
+            if config.normalize_advantage:
+                a = (a - a.mean()) / (a.std() + 1e-8)
+            loss = (clipped_surrogate_loss(log_probs, old_log_probs[index], a,
+                                           config.clip_range)
+                    + config.vf_coef * clipped_value_loss(values, old_values[index],
+                                                          returns[index], config.clip_range_vf)
+                    - config.ent_coef * distribution.entropy().mean())
+            optimizer.zero_grad()
+            loss.backward()
+            if config.max_grad_norm > 0:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
+            optimizer.step()
+            with torch.no_grad():
+                log_ratio = log_probs - old_log_probs[index]
+                kls.append(((log_ratio.exp() - 1) - log_ratio).mean().item())
+                clipped.append(((log_ratio.exp() - 1).abs() > config.clip_range)
+                               .float().mean().item())
+    return {"approx_kl": sum(kls) / max(len(kls), 1),
+            "clip_fraction": sum(clipped) / max(len(clipped), 1)}
+"""

@@ -15,6 +15,7 @@ a time, and the slip that reproduces the student's gradients is the diagnosis.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import Any
@@ -45,7 +46,15 @@ from rlcourse.exercises.harness import (
     step_count,
 )
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
-from rlcourse.exercises.spec import Case, Exercise, WrongOutput, compare_scalars, tensor_to_plain
+from rlcourse.exercises.spec import (
+    LOGGED,
+    Case,
+    Diagnosis,
+    Exercise,
+    WrongOutput,
+    compare_scalars,
+    tensor_to_plain,
+)
 from rlcourse.networks import ActorCritic
 from rlcourse.threads import torch_threads
 from rlcourse.training import explained_variance
@@ -128,6 +137,16 @@ def _surrogate_slips() -> list[tuple[SurrogateFn, str]]:
                                               torch.clamp(ratio(lp, old), *band(eps)) * a),
          "the sign is flipped: the optimiser minimises, so the loss is minus the clipped "
          "objective, -mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A))"),
+        (lambda lp, old, a, eps: pessimistic(ratio(lp, old), a,
+                                             torch.clamp(ratio(lp, old), max=1.0 + eps) * a),
+         "you clipped the ratio only from above, at 1 + eps: clip it on both sides, "
+         "clip(rho, 1 - eps, 1 + eps); for A < 0 the lower edge 1 - eps is what stops the "
+         "push"),
+        (lambda lp, old, a, eps: pessimistic(ratio(lp, old), a,
+                                             torch.clamp(ratio(lp, old), min=1.0 - eps) * a),
+         "you clipped the ratio only from below, at 1 - eps: clip it on both sides, "
+         "clip(rho, 1 - eps, 1 + eps); for A > 0 the upper edge 1 + eps is what stops the "
+         "push"),
         (lambda lp, old, a, eps: -(torch.clamp(ratio(lp, old), *band(eps)) * a).mean(),
          "you kept only the clipped term clip(rho, 1 - eps, 1 + eps) A: without the min with "
          "rho A the objective also goes flat where the sample should still be pulled back "
@@ -204,9 +223,10 @@ def _compare_surrogate(case: Case, expected: dict, got: dict) -> str | None:
     if message is not None:
         if explanation is not None:
             return f"{message} ({explanation})"
-        hint = case.hint or ("rho = exp(log_probs - old_log_probs); loss = -mean(min(rho A, "
-                             "clip(rho, 1 - eps, 1 + eps) A))")
-        return f"{message}\n  hint:   {hint}"
+        if case.hint:  # the report prints the case's hint after the message
+            return message
+        return (f"{message}\n  hint:   rho = exp(log_probs - old_log_probs); loss = "
+                "-mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A))")
     gradient = _compare_gradient(expected["log_probs_grad"], got["log_probs_grad"],
                                  "d loss / d log_probs")
     if gradient is not None and explanation is not None:
@@ -216,13 +236,13 @@ def _compare_surrogate(case: Case, expected: dict, got: dict) -> str | None:
 
 def _surrogate_case(name: str, ratios: list[float], advantages: list[float],
                     clip_range: float = 0.2, hint: str = "",
-                    old: list[float] | None = None) -> Case:
+                    old: list[float] | None = None, group: str = "") -> Case:
     """Log-probabilities that give the ``ratios`` (well inside or outside the band)."""
     old = old or [round(math.log(p), 4) for p in
                   ([0.5, 0.3, 0.8, 0.6, 0.45, 0.2, 0.7, 0.35] * 4)[: len(ratios)]]
     log_probs = [round(o + math.log(r), 4) for o, r in zip(old, ratios, strict=True)]
     return Case(name, {"log_probs": log_probs, "old_log_probs": old, "advantages": advantages,
-                       "clip_range": clip_range}, hint)
+                       "clip_range": clip_range}, hint, group)
 
 
 def _surrogate_cases() -> list[Case]:
@@ -230,24 +250,31 @@ def _surrogate_cases() -> list[Case]:
         _surrogate_case("ratio 1 (the first minibatch of an update)", [1.0, 1.0, 1.0, 1.0],
                         [1.0, -2.0, 0.5, 3.0],
                         hint="at rho = 1 the loss is -mean(A) and its gradient is that of "
-                             "-mean(log_prob A)"),
+                             "-mean(log_prob A)", group="ratio 1"),
+        _surrogate_case("both signs, each on both sides of the band", [1.5, 0.5, 1.05, 1.5, 0.5,
+                                                                        0.9],
+                        [1.0, 2.0, 0.5, -1.5, -0.5, -1.0],
+                        hint="A > 0: min(rho, 1 + eps) A; A < 0: max(rho, 1 - eps) A",
+                        group="both signs, both sides of the band"),
         _surrogate_case("A > 0: ratios inside the band and above it", [1.1, 1.5, 0.95, 2.0],
                         [1.0, 2.0, 0.5, 1.5],
-                        hint="for A > 0 the objective is min(rho, 1 + eps) A"),
+                        hint="for A > 0 the objective is min(rho, 1 + eps) A", group="A > 0"),
         _surrogate_case("A < 0: ratios inside the band and below it", [0.9, 0.5, 1.05, 0.3],
                         [-1.0, -2.0, -0.5, -1.5],
-                        hint="for A < 0 the objective is max(rho, 1 - eps) A"),
+                        hint="for A < 0 the objective is max(rho, 1 - eps) A", group="A < 0"),
         _surrogate_case("the pessimistic side: A > 0 with rho < 1 - eps, A < 0 with "
                         "rho > 1 + eps", [0.5, 1.6, 0.6, 1.4], [2.0, -1.0, 1.0, -3.0],
                         hint="there the unclipped term rho A is the smaller one and keeps "
-                             "its gradient"),
+                             "its gradient", group="the pessimistic side"),
         _surrogate_case("both signs, both sides, eps = 0.1", [0.7, 1.3, 1.05, 0.95, 1.25, 0.8],
-                        [1.0, 1.0, -2.0, 2.0, -1.0, -1.0], clip_range=0.1),
+                        [1.0, 1.0, -2.0, 2.0, -1.0, -1.0], clip_range=0.1,
+                        group="other clip ranges"),
         _surrogate_case("a wide band, eps = 0.5", [1.2, 1.8, 0.4, 0.8], [1.0, 2.0, -1.0, 0.5],
-                        clip_range=0.5),
+                        clip_range=0.5, group="other clip ranges"),
         _surrogate_case("zero advantages", [1.3, 0.7, 1.0], [0.0, 0.0, 0.0],
-                        hint="with A = 0 the loss and its gradient are 0"),
-        _surrogate_case("one sample", [1.5], [-2.0]),
+                        hint="with A = 0 the loss and its gradient are 0",
+                        group="zero advantages"),
+        _surrogate_case("one sample", [1.5], [-2.0], group="length 1"),
     ]
 
 
@@ -266,7 +293,7 @@ def _surrogate_random(rng: np.random.Generator) -> list[Case]:
             "log_probs": np.round(old + log_ratio, 4).tolist(),
             "old_log_probs": np.round(old, 4).tolist(),
             "advantages": np.round(rng.normal(scale=1.5, size=b), 3).tolist(),
-            "clip_range": eps}))
+            "clip_range": eps}, group="random cases"))
     return cases
 
 
@@ -282,8 +309,15 @@ def _call_value_loss(fn: Callable[..., Any], inputs: dict) -> dict:
                         "clipped_value_loss", "B states")
     loss.backward()
     grad = values.grad if values.grad is not None else torch.zeros_like(values)
+    # The loss of each state alone: a mean of per-state losses is their mean over the batch,
+    # which tells the max per state from a max of two means.
+    per_state = [float(_scalar_loss(fn(values[j:j + 1] * 1.0, old_values[j:j + 1] * 1.0,
+                                       returns[j:j + 1] * 1.0, inputs["clip_range_vf"]),
+                                    "clipped_value_loss", "B states").detach())
+                 for j in range(len(values))]
     return {"loss": float(loss.detach()), "values_grad": tensor_to_plain(grad),
-            "old_values_leak": _leaked(old_values), "returns_leak": _leaked(returns)}
+            "old_values_leak": _leaked(old_values), "returns_leak": _leaked(returns),
+            "per_state": per_state}
 
 
 def _value_mistakes(inputs: dict) -> list[tuple[float, str]]:
@@ -315,14 +349,42 @@ def _value_mistakes(inputs: dict) -> list[tuple[float, str]]:
             (float(np.maximum(squared, (np.clip(v, -eps, eps) - r) ** 2).mean()),
              "you clipped V itself to [-eps_v, eps_v]: clip its change V - V_old and add V_old"),
         ]
+    huber = {"unclipped": float(_huber(v - r).mean()),
+             "clipped": float(np.maximum(_huber(v - r), _huber(old + np.clip(v - old, -eps, eps)
+                                                                - r)).mean())
+             if eps > 0 else float(_huber(v - r).mean())}
+    halved = ("you halved the loss: this course's value loss is mean((V - R)^2), without the "
+              "1/2")
+    huber_says = ("you used the Huber loss (smooth_l1_loss): this course's value loss is the "
+                  "squared error, mean((V - R)^2)")
+    for value in dict.fromkeys(huber.values()):
+        if math.isclose(value, 0.5 * right, rel_tol=1e-4, abs_tol=1e-5):
+            # every error below 1: the Huber loss is half the squared error here
+            mistakes.append((value, f"{halved} (the Huber loss, smooth_l1_loss, gives the same "
+                                    "here: it is half the squared error for errors below 1)"))
+        else:
+            mistakes.append((value, huber_says + (
+                "" if eps == 0 or value == huber["clipped"]
+                else ", and with clip_range_vf > 0 the max of the plain and the clipped error")))
     mistakes += [
-        (0.5 * right, "you halved the loss: this course's value loss is mean((V - R)^2), "
-                      "without the 1/2"),
+        (0.5 * right, halved),
         (b * right, f"you summed over the {b} states; take the mean"),
         (math.sqrt(right), "that is the root of the mean squared error; the loss is the mean "
                            "squared error itself"),
     ]
     return mistakes
+
+
+def _huber(x: np.ndarray) -> np.ndarray:
+    """The Huber loss with delta 1 (``torch.nn.functional.smooth_l1_loss``), per element."""
+    return np.where(np.abs(x) < 1.0, 0.5 * x**2, np.abs(x) - 0.5)
+
+
+def _max_of_means(inputs: dict) -> float:
+    """max(mean((V - R)^2), mean(clipped error)): the max taken after the means."""
+    v, old, r = (np.asarray(inputs[k], dtype=float) for k in ("values", "old_values", "returns"))
+    eps = float(inputs["clip_range_vf"])
+    return float(max(((v - r) ** 2).mean(), ((old + np.clip(v - old, -eps, eps) - r) ** 2).mean()))
 
 
 def _compare_value_loss(case: Case, expected: dict, got: dict) -> str | None:
@@ -333,43 +395,60 @@ def _compare_value_loss(case: Case, expected: dict, got: dict) -> str | None:
         return ("gradient flows into old_values: V_old is the critic that saw the rollout, a "
                 "constant; use old_values.detach()")
     message = compare_scalars("the loss", expected["loss"], got["loss"])
+    per_state_right = close(got["per_state"], expected["per_state"], rtol=1e-4, atol=1e-5)
     if message is not None:
+        if (per_state_right and len(got["per_state"]) > 1
+                and math.isclose(got["loss"], _max_of_means(case.inputs), rel_tol=1e-4,
+                                 abs_tol=1e-5)):
+            return (f"{message} (you took the max of the two means, max(mean((V - R)^2), "
+                    "mean(clipped error)): the max is taken state by state, then the mean, "
+                    "mean(max((V - R)^2, clipped error)); your loss of each state alone is "
+                    "right)")
         explanation = _first_matching(got["loss"], expected["loss"],
                                       _value_mistakes(case.inputs))
         if explanation is not None:
             return f"{message} ({explanation})"
-        hint = case.hint or ("mean((V - R)^2), or with clip_range_vf > 0 mean(max((V - R)^2, "
-                             "(V_old + clip(V - V_old, -eps_v, eps_v) - R)^2))")
-        return f"{message}\n  hint:   {hint}"
+        if case.hint:  # the report prints the case's hint after the message
+            return message
+        return (f"{message}\n  hint:   mean((V - R)^2), or with clip_range_vf > 0 "
+                "mean(max((V - R)^2, (V_old + clip(V - V_old, -eps_v, eps_v) - R)^2))")
+    if not per_state_right:
+        j = int(np.argmax(np.abs(np.asarray(got["per_state"]) - np.asarray(expected["per_state"]))))
+        return (f"the loss of the batch is right, but of state {j} alone it should be "
+                f"{expected['per_state'][j]:.4g}, you returned {got['per_state'][j]:.4g}: the "
+                "loss is a mean over the states of a per-state error")
     return _compare_gradient(expected["values_grad"], got["values_grad"], "d loss / d V")
 
 
 def _value_case(name: str, values: list, old_values: list, returns: list, clip_range_vf: float,
-                hint: str = "") -> Case:
+                hint: str = "", group: str = "") -> Case:
     return Case(name, {"values": values, "old_values": old_values, "returns": returns,
-                       "clip_range_vf": clip_range_vf}, hint)
+                       "clip_range_vf": clip_range_vf}, hint, group)
 
 
 def _value_loss_cases() -> list[Case]:
     old = [1.0, 1.0, 1.0, 1.0]
     return [
         _value_case("clip_range_vf = 0: no clipping", [2.0, 0.0, 1.5, 3.0], old,
-                    [3.0, 1.0, 0.0, 2.0], 0.0, "with clip_range_vf = 0: mean((V - R)^2)"),
+                    [3.0, 1.0, 0.0, 2.0], 0.0, "with clip_range_vf = 0: mean((V - R)^2)",
+                    "clip_range_vf = 0"),
         _value_case("values within eps_v of the old ones: nothing is clipped",
-                    [1.1, 0.95, 1.05, 0.9], old, [3.0, -1.0, 0.0, 2.0], 0.2),
+                    [1.1, 0.95, 1.05, 0.9], old, [3.0, -1.0, 0.0, 2.0], 0.2,
+                    group="nothing clipped"),
         _value_case("values moved past eps_v, two towards the returns, two away from them",
                     [1.8, 0.2, 1.6, 0.5], old, [3.0, -1.0, -1.0, 3.0], 0.2,
                     "towards R the clipped value stopped short, so its error is the larger; "
-                    "away from R the unclipped error is the larger"),
+                    "away from R the unclipped error is the larger", "clipped values"),
         _value_case("values moved past eps_v towards the returns", [1.8, 0.2, 1.6, 0.5], old,
-                    [3.0, -1.0, 2.0, 0.0], 0.2),
+                    [3.0, -1.0, 2.0, 0.0], 0.2, group="clipped values"),
         _value_case("values moved past eps_v away from the returns", [1.8, 0.2, 1.6, 0.5], old,
-                    [0.0, 2.0, -1.0, 3.0], 0.2),
+                    [0.0, 2.0, -1.0, 3.0], 0.2, group="clipped values"),
         _value_case("mixed, eps_v = 0.5", [2.0, 0.0, 1.05, -1.0, 3.0],
-                    [1.0, 1.0, 1.0, 0.0, 2.0], [3.0, 1.0, 0.0, 1.0, 2.2], 0.5),
-        _value_case("one state", [4.0], [2.0], [5.0], 1.0),
+                    [1.0, 1.0, 1.0, 0.0, 2.0], [3.0, 1.0, 0.0, 1.0, 2.2], 0.5,
+                    group="other clip ranges"),
+        _value_case("one state", [4.0], [2.0], [5.0], 1.0, group="length 1"),
         _value_case("clip_range_vf = 0 with values far from the old ones", [5.0, -3.0],
-                    [0.0, 0.0], [1.0, 1.0], 0.0),
+                    [0.0, 0.0], [1.0, 1.0], 0.0, group="clip_range_vf = 0"),
     ]
 
 
@@ -384,7 +463,8 @@ def _value_loss_random(rng: np.random.Generator) -> list[Case]:
             change = np.where(np.abs(np.abs(change) - eps) < 0.02, change * 1.2, change)
         cases.append(_value_case(f"random batch {k + 1}", np.round(old + change, 4).tolist(),
                                  np.round(old, 4).tolist(),
-                                 np.round(old + rng.normal(scale=2.0, size=b), 4).tolist(), eps))
+                                 np.round(old + rng.normal(scale=2.0, size=b), 4).tolist(), eps,
+                                 group="random cases"))
     return cases
 
 
@@ -399,14 +479,18 @@ def _update_with(shuffle: str = "each epoch", use_valid: bool = True,
                  clip_grad: bool = True, zero_grad: bool = True, value_clip: bool = True,
                  entropy_sign: float = -1.0, value_weight: bool = True,
                  truncation_terminal: bool = False, skip_single: bool = True,
-                 kl: str = "schulman") -> Callable[..., dict[str, float]]:
+                 kl: str = "schulman", std: str = "sample",
+                 measured: str = "before") -> Callable[..., dict[str, float]]:
     """``ppo_update`` with the slips the check recognises, each behind a switch.
 
     With the defaults it computes what ``rlcourse.algos.ppo.ppo_update`` computes (the tests
     check it). ``shuffle``: "each epoch", "once" or "never"; ``normalize``: "minibatch",
     "rollout", "never" or "always" (ignores ``config.normalize_advantage``); ``old_policy``:
     "rollout" or "current" (pi_old recomputed from the network being trained); ``kl``:
-    "schulman" (``E[(rho - 1) - log rho]``) or "naive" (``E[-log rho]``).
+    "schulman" (``E[(rho - 1) - log rho]``) or "naive" (``E[-log rho]``); ``std``: the
+    advantages' "sample" std (``torch.std``) or the "population" one (both are right: the
+    exercise does not say which); ``measured``: the metrics from the log-probabilities
+    "before" each minibatch's step or "after" it.
     """
 
     def update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout,
@@ -456,8 +540,9 @@ def _update_with(shuffle: str = "each epoch", use_valid: bool = True,
                 old = log_probs.detach() if old_policy == "current" else batch_old_log_probs[index]
                 minibatch_advantages = batch_advantages[index]
                 if per_minibatch:
+                    spread = minibatch_advantages.std(correction=0 if std == "population" else 1)
                     minibatch_advantages = ((minibatch_advantages - minibatch_advantages.mean())
-                                            / (minibatch_advantages.std() + 1e-8))
+                                            / (spread + 1e-8))
                 policy_loss = clipped_surrogate_loss(log_probs, old, minibatch_advantages,
                                                      config.clip_range)
                 value_loss = clipped_value_loss(new_values, batch_old_values[index],
@@ -473,6 +558,8 @@ def _update_with(shuffle: str = "each epoch", use_valid: bool = True,
                     nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
                 optimizer.step()
                 with torch.no_grad():
+                    if measured == "after":
+                        log_probs = model(batch_obs[index])[0].log_prob(batch_actions[index])
                     log_ratio = log_probs - old
                     sums["approx_kl"] += float(
                         (-log_ratio).mean() if kl == "naive"
@@ -604,29 +691,19 @@ def _metric_message(want: dict, have: dict) -> str | None:
 
 
 def _diagnose_update(case: Case, expected: dict, got: dict, index: int) -> str:
+    """Why the gradients of update ``index`` are not the trainer's."""
     want, have = expected["updates"][index], got["updates"][index]
     where = f"update {index + 1}"
-    grads_agree = same_grads(want["grads"], have["grads"])
     # A slip reproduces the student's whole run (the rollouts follow the parameters), so a
     # variant's record at this update is the student's exactly when it is the same slip.
     explanation = first_slip(
         _update_variants(case.inputs),
         lambda update: _call_ppo_update(update, {**case.inputs, "updates": index + 1}),
-        matches=lambda variant: _same_run(variant, got, index, metrics=grads_agree),
+        matches=lambda variant: _same_run(variant, got, index, metrics=False),
         differs=lambda variant: not _same_run(variant, expected, index, metrics=True),
         skip=(WrongOutput,))  # a slip that makes NaNs on this case is not the student's
     if explanation is not None:
         return f"{where}: {explanation}"
-    if grads_agree:
-        message = _metric_message(want["metrics"], have["metrics"])
-        if message is not None:
-            naive = _call_ppo_update(_update_with(kl="naive"),
-                                     {**case.inputs, "updates": index + 1})["updates"][index]
-            if math.isclose(naive["metrics"]["approx_kl"], have["metrics"]["approx_kl"],
-                            rel_tol=1e-3, abs_tol=1e-6):
-                message += (" (yours is mean(-log rho), an estimator with a higher variance "
-                            "that can even be negative)")
-            return f"{where}: {message}"
     if len(have["grads"]) != len(want["grads"]):
         n, m = case.inputs["config"]["n_epochs"], want["transitions"]
         return step_count(where, "optimizer", len(have["grads"]),
@@ -645,39 +722,104 @@ def _diagnose_update(case: Case, expected: dict, got: dict, index: int) -> str:
                                  "value loss, minus c_H times the entropy"))
 
 
-def _compare_ppo_update(case: Case, expected: dict, got: dict) -> str | None:
+def _computes_as(expected: dict, got: dict) -> bool:
+    """Whether two runs step alike (every gradient) and end with the same parameters."""
+    return (all(_same_run(expected, got, index, metrics=False)
+                for index in range(len(expected["updates"])))
+            and close(got["parameters"], expected["parameters"]))
+
+
+def _population_std_run(case: Case, got: dict) -> dict | None:
+    """The trainer's run with the advantages standardised by the population std instead of
+    the sample std, when the student's run is that one (the exercise says "std", either is
+    right); else None. The first update is tried first, the whole run only if it agrees."""
+    if not case.inputs["config"].get("normalize_advantage", True):
+        return None
+    variant = _update_with(std="population")
+    try:
+        first = _call_ppo_update(variant, {**case.inputs, "updates": 1})
+        if not _same_run(first, got, 0, metrics=False):
+            return None
+        run = _call_ppo_update(variant, case.inputs)
+    except WrongOutput:
+        return None
+    return run if _computes_as(run, got) else None
+
+
+LOGGED_SLIPS: list[tuple[dict, str]] = [
+    ({"kl": "naive"}, "yours is mean(-log rho), an estimator with a higher variance that can "
+                      "even be negative"),
+    ({"measured": "after"}, "yours were measured after the minibatch's step: take log rho from "
+                            "the log-probabilities of its loss, before optimizer.step()"),
+]
+
+
+def _logged_difference(case: Case, expected: dict, got: dict) -> Diagnosis | None:
+    """The first metric that differs, as a diagnosis of the logged part (what the update
+    computes agrees), explained by the logging slip that gives the student's value."""
+    for index, (want, have) in enumerate(zip(expected["updates"], got["updates"],
+                                             strict=True)):
+        if same_metrics(want["metrics"], have["metrics"], METRICS, 1e-3, 1e-6):
+            continue
+        message = _metric_message(want["metrics"], have["metrics"]) or "the metrics differ"
+        for switches, explanation in LOGGED_SLIPS:
+            variant = _call_ppo_update(_update_with(**switches),
+                                       {**case.inputs, "updates": index + 1})["updates"][index]
+            if same_metrics(variant["metrics"], have["metrics"], METRICS, 1e-3, 1e-6):
+                message += f" ({explanation})"
+                break
+        return Diagnosis(f"update {index + 1}: {message}", LOGGED)
+    return None
+
+
+def _compare_ppo_update(case: Case, expected: dict, got: dict) -> str | Diagnosis | None:
+    """What the update computes first (every gradient, the final parameters; the population
+    std of the advantages is as right as the sample std), then what it logs."""
+    if _computes_as(expected, got):
+        return _logged_difference(case, expected, got)
+    alternative = _population_std_run(case, got)
+    if alternative is not None:
+        return _logged_difference(case, alternative, got)
     return compare_run(
         expected, got,
-        lambda index, want, have: None if _same_run(expected, got, index, metrics=True)
+        lambda index, want, have: None if _same_run(expected, got, index, metrics=False)
         else _diagnose_update(case, expected, got, index),
         "the final parameters differ from the trainer's ({difference}): change them only "
         "through the optimiser's steps")
 
 
-_update_case = case_builder({"num_envs": 4, "n_steps": 16, "n_epochs": 3, "batch_size": 16,
+_build_update_case = case_builder({"num_envs": 4, "n_steps": 16, "n_epochs": 3, "batch_size": 16,
                              "hidden_sizes": [16], "value_hidden_sizes": [16], "gamma": 0.99,
                              "gae_lambda": 0.95, "learning_rate": 1e-2}, time_limit=500, updates=3)
-"""``_update_case(name, seed, time_limit=500, updates=3, **config)``."""
+
+
+def _update_case(name: str, seed: int, group: str = "", **settings: Any) -> Case:
+    """``_update_case(name, seed, group, time_limit=500, updates=3, **config)``."""
+    return dataclasses.replace(_build_update_case(name, seed, **settings), group=group)
 
 
 def _ppo_update_cases() -> list[Case]:
     return [
-        _update_case("4 environments, 16 steps, 3 epochs of minibatches of 16", 0),
+        _update_case("4 environments, 16 steps, 3 epochs of minibatches of 16", 0,
+                     "the defaults"),
         _update_case("a time limit of 12 steps: truncations, terminations and reset rows", 1,
-                     time_limit=12),
+                     "terminated vs truncated, reset rows", time_limit=12),
         _update_case("value clipping (clip_range_vf = 0.2) and an entropy bonus", 2,
-                     clip_range_vf=0.2, ent_coef=0.05, time_limit=15),
+                     "value clipping and the entropy bonus", clip_range_vf=0.2, ent_coef=0.05,
+                     time_limit=15),
         _update_case("advantages not standardised, 5 epochs, step size 3e-2", 3,
-                     normalize_advantage=False, n_epochs=5, learning_rate=3e-2,
-                     time_limit=20),
-        _update_case("a shared trunk, clip_range 0.1, minibatches of 10", 4, shared_trunk=True,
-                     clip_range=0.1, batch_size=10, time_limit=18),
-        _update_case("one environment, no gradient clipping, gamma = 1", 5, num_envs=1,
-                     n_steps=24, batch_size=8, max_grad_norm=0.0, gamma=1.0, time_limit=30),
-        _update_case("one epoch, one minibatch of the whole rollout", 6, n_epochs=1,
-                     batch_size=64, time_limit=10),
+                     "advantages not standardised", normalize_advantage=False, n_epochs=5,
+                     learning_rate=3e-2, time_limit=20),
+        _update_case("a shared trunk, clip_range 0.1, minibatches of 10", 4,
+                     "a shared trunk, other clip range", shared_trunk=True, clip_range=0.1,
+                     batch_size=10, time_limit=18),
+        _update_case("one environment, no gradient clipping, gamma = 1", 5,
+                     "gamma 1, no gradient clipping", num_envs=1, n_steps=24, batch_size=8,
+                     max_grad_norm=0.0, gamma=1.0, time_limit=30),
+        _update_case("one epoch, one minibatch of the whole rollout", 6, "one minibatch",
+                     n_epochs=1, batch_size=64, time_limit=10),
         _update_case("21 transitions in minibatches of 10: the last, of one, is skipped", 0,
-                     num_envs=3, n_steps=7, batch_size=10),
+                     "a last minibatch of one", num_envs=3, n_steps=7, batch_size=10),
     ]
 
 
@@ -685,7 +827,7 @@ def _ppo_update_random(rng: np.random.Generator) -> list[Case]:
     cases = []
     for k in range(3):
         cases.append(_update_case(
-            f"random settings {k + 1}", int(rng.integers(0, 2**31)),
+            f"random settings {k + 1}", int(rng.integers(0, 2**31)), "random cases",
             time_limit=int(rng.choice([8, 15, 500])), num_envs=int(rng.integers(1, 5)),
             n_steps=int(rng.integers(8, 25)), n_epochs=int(rng.integers(1, 5)),
             batch_size=int(rng.choice([6, 8, 16, 32])),
@@ -743,6 +885,7 @@ EXERCISES = [
     Exercise("clipped_value_loss", LESSON, clipped_value_loss, _call_value_loss,
              _compare_value_loss, _value_loss_cases, _value_loss_random),
     Exercise("ppo_update", LESSON, ppo_update, _call_ppo_update, _compare_ppo_update,
-             _ppo_update_cases, _ppo_update_random),
+             _ppo_update_cases, _ppo_update_random, logged_share=1 / 3,
+             graded_with=("clipped_surrogate_loss", "clipped_value_loss")),
     *QUESTIONS,
 ]
