@@ -145,3 +145,22 @@ def test_ray_backend_writes_the_same_grades(batch: dict) -> None:
           isolation=sandbox.BWRAP, backend="ray")
     assert (out / "grades.csv").read_bytes() == batch["outputs"]["grades.csv"]
     assert _outputs(out) == batch["outputs"]
+
+
+def test_one_bug_is_charged_once_on_the_exercise_where_it_is_made(tmp_path: Path) -> None:
+    """Lesson 07's solved notebook with one bug in td3_target (the terminal flag ignored):
+    td3_target keeps at most a quarter of its points; ddpg_update, which calls it, is graded
+    with the reference td3_target and keeps all of its own."""
+    solved = Path(__file__).parents[1] / "solutions" / "07_ddpg_td3.ipynb"
+    notebook = nbformat.read(str(solved), as_version=4)
+    right = "config.gamma * (1.0 - sample.terminated) * values.min(dim=0).values"
+    cells = [cell for cell in notebook.cells if right in cell.source]
+    assert len(cells) == 1
+    cells[0].source = cells[0].source.replace(right, "config.gamma * values.min(dim=0).values")
+    nbformat.write(notebook, str(tmp_path / "student.ipynb"))
+    rows = grade([tmp_path / "student.ipynb"], tmp_path / "out", timeout=TIMEOUT, jobs=1,
+                 limits=LIMITS, show_progress=False, isolation=_isolation())
+    by_exercise = {row.exercise: row for row in rows}
+    target, update = by_exercise["td3_target"], by_exercise["ddpg_update"]
+    assert target.points <= target.max_points / 4, target
+    assert update.points == update.max_points and update.status == "passed", update

@@ -358,8 +358,10 @@ def _stub_references(exercises: list[Any]) -> dict[str, _Stubbed]:
                 if value is reference:
                     aliases.append((module, attribute))
         stubbed[name] = _Stubbed(reference, stub, aliases)
-        stubbed[name].stub_out()
-        object.__setattr__(exercise, "reference", stub)
+    # Only once every original is recorded: two exercises may share one reference function.
+    for exercise in exercises:
+        stubbed[exercise.name].stub_out()
+        object.__setattr__(exercise, "reference", stubbed[exercise.name].stub)
     return stubbed
 
 
