@@ -31,8 +31,8 @@ from torch import nn
 
 from rlcourse.advantages import generalized_advantages
 from rlcourse.algos.on_policy import (
-    OnPolicyConfig,
     Rollout,
+    RolloutConfig,
     TrainResult,
     actor_critic_act_fn_from_checkpoint,
     actor_critic_from_checkpoint,
@@ -50,31 +50,20 @@ __all__ = ["A2CConfig", "ACTION_SPACES", "DEFAULTS", "Rollout", "TrainResult", "
 
 
 @dataclass
-class A2CConfig(OnPolicyConfig):
+class A2CConfig(RolloutConfig):
     """Hyperparameters of A2C. Names follow Stable-Baselines3 (the paper's in the notes); the
-    settings every actor-critic has are ``OnPolicyConfig``'s, those of every run
-    ``RunConfig``'s."""
+    settings of the synchronous loop are ``RolloutConfig``'s (``num_envs``: the paper's
+    actor-learner threads, synchronised; ``n_steps``: its t_max), those of every actor-critic
+    ``OnPolicyConfig``'s and of every run ``RunConfig``'s."""
 
     total_steps: int = 500_000
-    num_envs: int = 8
-    """Environments stepped in lockstep (the paper's actor-learner threads, synchronised)."""
-    n_steps: int = 5
-    """t_max: steps of each environment per rollout."""
     optimizer: str = "rmsprop"
     """``rmsprop`` (the paper's, with SB3's alpha 0.99 and eps 1e-5) or ``adam``."""
-    normalize_advantage: bool = False
-    """Standardise the advantages of each rollout."""
-    normalize_observations: bool = False
-    """Standardise observations with running statistics (saved with the agent)."""
 
     def checks(self) -> list[tuple[bool, str]]:
         """A2C's own settings' ranges, after the shared ones."""
-        return [
-            *super().checks(),
-            (self.num_envs >= 1, "num_envs must be at least 1"),
-            (self.n_steps >= 1, "n_steps must be at least 1"),
-            (self.optimizer in ("rmsprop", "adam"), "optimizer must be 'rmsprop' or 'adam'"),
-        ]
+        return [*super().checks(),
+                (self.optimizer in ("rmsprop", "adam"), "optimizer must be 'rmsprop' or 'adam'")]
 
 
 ACTION_SPACES = ("discrete", "box")

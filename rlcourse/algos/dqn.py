@@ -92,24 +92,25 @@ class DQNConfig(OffPolicyConfig):
     defaults are the DQN of the DQN/A3C/DDPG comparison report (learning rate 1e-4, minibatch
     32, gamma 0.99, a replay memory of 50,000) and Mnih et al. 2015's update frequency of 4;
     ``DEFAULTS`` holds what is tuned per environment.
+
+    The paper's names of the replay learner's settings: ``buffer_size`` is N, the replay
+    memory's capacity (one environment for pixel input); ``learning_starts`` the replay start
+    size, steps of uniform-random play; ``train_freq`` the update frequency.
     """
 
     total_steps: int = 100_000
-    num_envs: int = 1
-    """Copies of the environment stepped in lockstep (1 for pixel input)."""
-    learning_rate: float = 1e-4
-    """Adam step size (the paper's alpha)."""
-    adam_eps: float = 1e-8
     batch_size: int = 32
     buffer_size: int = 50_000
     learning_starts: int = 1_000
-    """Replay start size: steps of uniform-random play before the first update."""
     train_freq: int = 4
-    """Update frequency: environment steps between rounds of gradient steps."""
+    tau: float = 1.0
+    """1 = hard updates every ``target_update_interval`` steps; below 1, a soft update after
+    every gradient step."""
+    learning_rate: float = 1e-4
+    """Adam step size (the paper's alpha)."""
+    adam_eps: float = 1e-8
     target_update_interval: int = 1_000
     """C: environment steps between hard copies theta' <- theta (ignored when tau < 1)."""
-    tau: float = 1.0
-    """1 = hard updates every C steps; below 1, a soft update after every gradient step."""
     exploration_initial_eps: float = 1.0
     exploration_final_eps: float = 0.05
     exploration_fraction: float = 0.1

@@ -83,6 +83,29 @@ class OnPolicyConfig(RunConfig):
              "shared_trunk needs at least one hidden layer"),
         ]
 
+@dataclass
+class RolloutConfig(OnPolicyConfig):
+    """The settings of the synchronous loop (``train_on_rollouts``: A2C's and PPO's):
+    ``num_envs`` environments stepped in lockstep for ``n_steps`` steps per rollout."""
+
+    num_envs: int = 8
+    """N: environments stepped in lockstep."""
+    n_steps: int = 5
+    """T: steps of each environment per rollout."""
+    normalize_advantage: bool = False
+    """Standardise the advantages (over each rollout, or each minibatch with PPO)."""
+    normalize_observations: bool = False
+    """Standardise observations with running statistics (saved with the agent)."""
+
+    def checks(self) -> list[tuple[bool, str]]:
+        """The loop's settings' ranges, after the actor-critic's."""
+        return [
+            *super().checks(),
+            (self.num_envs >= 1, "num_envs must be at least 1"),
+            (self.n_steps >= 1, "n_steps must be at least 1"),
+        ]
+
+
 # --- one rollout ---------------------------------------------------------------------------------
 
 
@@ -274,13 +297,12 @@ RolloutUpdate = Callable[[ActorCritic, torch.optim.Optimizer, Rollout, Any], dic
 """``metrics = update(model, optimizer, rollout, config)``: one learning step on a rollout."""
 
 
-def train_on_rollouts(algo: str, config: Any, progress: bool | None,
+def train_on_rollouts(algo: str, config: RolloutConfig, progress: bool | None,
                       callbacks: Callbacks | None, update: RolloutUpdate,
                       make_optimizer: Callable[[ActorCritic], torch.optim.Optimizer],
                       initialise: Callable[[ActorCritic], None] | None = None,
                       tracked: dict[str, Any] | None = None) -> TrainResult:
-    """The loop A2C and PPO share (``config`` has ``num_envs``, ``n_steps`` and
-    ``normalize_observations``; ``tracked``: what else the update keeps from one rollout to
+    """The loop A2C and PPO share (``tracked``: what else the update keeps from one rollout to
     the next, for the resumable state, such as PPO's reward scaler):
 
       1. roll out ``n_steps`` steps of every one of ``num_envs`` environments;

@@ -39,8 +39,8 @@ from torch import nn
 
 from rlcourse.advantages import generalized_advantages
 from rlcourse.algos.on_policy import (
-    OnPolicyConfig,
     Rollout,
+    RolloutConfig,
     TrainResult,
     actor_critic_act_fn_from_checkpoint,
     actor_critic_from_checkpoint,
@@ -57,16 +57,15 @@ __all__ = ["PPOConfig", "DEFAULTS", "ACTION_SPACES", "clipped_surrogate_loss",
 
 
 @dataclass
-class PPOConfig(OnPolicyConfig):
+class PPOConfig(RolloutConfig):
     """Hyperparameters of PPO. Names follow Stable-Baselines3 (the paper's in the notes); the
-    settings every actor-critic has are ``OnPolicyConfig``'s, those of every run
-    ``RunConfig``'s."""
+    settings of the synchronous loop are ``RolloutConfig``'s (``num_envs``: the paper's N
+    parallel actors; ``n_steps``: its horizon T), those of every actor-critic
+    ``OnPolicyConfig``'s and of every run ``RunConfig``'s."""
 
     total_steps: int = 1_000_000
-    num_envs: int = 8
-    """N, environments stepped in lockstep (the paper's parallel actors)."""
     n_steps: int = 128
-    """T, steps of each environment per rollout (the paper's horizon)."""
+    normalize_advantage: bool = True
     gae_lambda: float = 0.95
     learning_rate: float = 3e-4
     """Adam's step size (the paper's 3e-4 for MuJoCo)."""
@@ -80,13 +79,9 @@ class PPOConfig(OnPolicyConfig):
     """Clip the value's change from its old estimate to this (0 = no value clipping)."""
     target_kl: float = 0.0
     """Stop a rollout's epochs once the approximate KL exceeds 1.5 x this (0 = never)."""
-    normalize_advantage: bool = True
-    """Standardise the advantages of each minibatch."""
     orthogonal_init: bool = True
     """Orthogonal weights (gain sqrt 2, 0.01 for the policy's output, 1 for the value's);
     False: PyTorch's default initialisation (for the lesson's ablation)."""
-    normalize_observations: bool = False
-    """Standardise observations with running statistics (saved with the agent)."""
     normalize_rewards: bool = False
     """Scale rewards by a running standard deviation of the discounted return."""
 
@@ -94,8 +89,6 @@ class PPOConfig(OnPolicyConfig):
         """PPO's own settings' ranges, after the shared ones."""
         return [
             *super().checks(),
-            (self.num_envs >= 1, "num_envs must be at least 1"),
-            (self.n_steps >= 1, "n_steps must be at least 1"),
             (self.n_epochs >= 1, "n_epochs must be at least 1"),
             (self.batch_size >= 2, "batch_size must be at least 2"),
             (self.clip_range > 0, "clip_range must be positive"),
