@@ -99,18 +99,18 @@ class DQNConfig(OffPolicyConfig):
     """
 
     total_steps: int = 100_000
+    learning_rate: float = 1e-4
+    """Adam step size (the paper's alpha)."""
+    adam_eps: float = 1e-8
     batch_size: int = 32
     buffer_size: int = 50_000
     learning_starts: int = 1_000
     train_freq: int = 4
+    target_update_interval: int = 1_000
+    """C: environment steps between hard copies theta' <- theta (ignored when tau < 1)."""
     tau: float = 1.0
     """1 = hard updates every ``target_update_interval`` steps; below 1, a soft update after
     every gradient step."""
-    learning_rate: float = 1e-4
-    """Adam step size (the paper's alpha)."""
-    adam_eps: float = 1e-8
-    target_update_interval: int = 1_000
-    """C: environment steps between hard copies theta' <- theta (ignored when tau < 1)."""
     exploration_initial_eps: float = 1.0
     exploration_final_eps: float = 0.05
     exploration_fraction: float = 0.1
