@@ -2,6 +2,10 @@
 at least three typical wrong implementations fail the visible check with their own diagnosis
 and lose points with the grader's own judging code."""
 
+import json
+from pathlib import Path
+
+import numpy as np
 import pytest
 import torch
 from exercise_checking import (
@@ -9,7 +13,9 @@ from exercise_checking import (
     assert_diagnosed,
     assert_each_wrong_answer_explained,
     assert_full_marks,
+    assert_logged_mistake,
     assert_reference_passes,
+    grader_score,
     report,
 )
 
@@ -17,18 +23,24 @@ from rlcourse.algos import a2c
 from rlcourse.exercises import exercises_for_lesson, get_exercise
 
 LESSON = "05_actor_critic"
+SOLUTIONS = Path(__file__).resolve().parents[1] / "solutions" / f"{LESSON}.ipynb"
 NAMES = [e.name for e in exercises_for_lesson(LESSON)]
 
 
 # --- independent solutions, as a student would write them, with flags for the usual slips ----
 
-def make_td_errors(no_bootstrap="terminated", swap=False, subtract=True, discount=True):
+def make_td_errors(no_bootstrap="terminated", swap=False, subtract=True, discount=True,
+                   negate=False, mask_reward=False):
     def td_errors(rewards, values, terminated, truncated, gamma):
         ends = {"terminated": terminated, "ended": terminated | truncated,
                 "never": torch.zeros_like(terminated)}[no_bootstrap]
         current, following = (values[1:], values[:-1]) if swap else (values[:-1], values[1:])
-        target = rewards + (gamma if discount else 1.0) * (~ends).float() * following
-        return target - current if subtract else target
+        if mask_reward:  # (r + gamma V') * (1 - terminated): the reward dropped too
+            target = (rewards + gamma * following) * (~ends).float()
+        else:
+            target = rewards + (gamma if discount else 1.0) * (~ends).float() * following
+        delta = target - current if subtract else target
+        return -delta if negate else delta
     return td_errors
 
 
@@ -39,7 +51,7 @@ def make_gae(stop="ended", factor="gamma*lambda", bootstrap="terminated", add_va
         no_bootstrap = terminated if bootstrap == "terminated" else terminated | truncated
         cut = {"ended": terminated | truncated, "terminated": terminated,
                "never": torch.zeros_like(terminated)}[stop]
-        k = {"gamma*lambda": gamma * gae_lambda, "gamma": gamma}[factor]
+        k = {"gamma*lambda": gamma * gae_lambda, "gamma": gamma, "lambda": gae_lambda}[factor]
         advantages = torch.zeros_like(rewards)
         running = torch.zeros_like(rewards[0])
         order = range(steps) if forward else reversed(range(steps))
@@ -52,59 +64,94 @@ def make_gae(stop="ended", factor="gamma*lambda", bootstrap="terminated", add_va
 
 
 def make_loss(detach_advantages=True, entropy_sign=-1.0, reduce="mean", value_scale=1.0,
-              detach_returns=True):
+              detach_returns=True, use_vf=True, policy_sign=-1.0):
     def actor_critic_loss(log_probs, advantages, values, returns, entropy, vf_coef, ent_coef):
         a = advantages.detach() if detach_advantages else advantages
         r = returns.detach() if detach_returns else returns
         total = getattr(torch, reduce)
-        return (-total(log_probs * a) + value_scale * vf_coef * total((values - r) ** 2)
+        value_loss = total((values - r) ** 2)
+        return (policy_sign * total(log_probs * a)
+                + value_scale * (vf_coef if use_vf else 1.0) * value_loss
                 + entropy_sign * ent_coef * total(entropy))
     return actor_critic_loss
 
 
 def make_update(truncation_is_terminal=False, clip=True, zero_grad=True, use_valid=True,
-                bootstrap_last=True, detach_advantages=True):
-    """A student's A2C update (about 30 lines); each flag plants one typical mistake."""
+                bootstrap_last=True, detach_advantages=True, use_lambda=True, normalize=None,
+                entropy_sign=-1.0, use_vf=True, correction=1, log="before"):
+    """A student's A2C update (about 30 lines); each flag plants one typical mistake
+    (``correction=0``: the population std, a correct alternative; ``log``: what it logs)."""
 
     def a2c_update(model, optimizer, rollout, config):
         steps, envs = rollout.rewards.shape
         obs = rollout.obs.reshape((steps + 1) * envs, -1)
-        distribution, values = model(obs[: steps * envs])
-        with torch.no_grad():
-            last = model.value(obs[steps * envs:])
-        if not bootstrap_last:
-            last = torch.zeros_like(last)
-        v = torch.cat([values if not detach_advantages else values.detach(), last])
-        v = v.reshape(steps + 1, envs)
-        terminal = rollout.terminated | (rollout.truncated if truncation_is_terminal else False)
-        ended = rollout.terminated | rollout.truncated
-        valid = rollout.valid if use_valid else torch.ones_like(rollout.valid)
-        advantages = []
-        running = torch.zeros(envs)
-        for t in reversed(range(steps)):
-            delta = rollout.rewards[t] + config.gamma * (~terminal[t]).float() * v[t + 1] - v[t]
-            running = delta + config.gamma * config.gae_lambda * (~ended[t]).float() * running
-            running = running * valid[t].float()
-            advantages.insert(0, running)
-        advantages = torch.stack(advantages)
-        returns = (advantages + v[:-1]).detach().reshape(-1)
-        mask = valid.reshape(-1)
-        a = advantages.reshape(-1)[mask]
-        if config.normalize_advantage and len(a) > 1:
-            a = (a - a.mean()) / (a.std() + 1e-8)
-        log_probs = distribution.log_prob(rollout.actions.reshape(steps * envs))[mask]
-        loss = (-(log_probs * a).mean()
-                + config.vf_coef * ((values[mask] - returns[mask]) ** 2).mean()
-                - config.ent_coef * distribution.entropy()[mask].mean())
+
+        def loss_of():
+            distribution, values = model(obs[: steps * envs])
+            with torch.no_grad():
+                last = model.value(obs[steps * envs:])
+            if not bootstrap_last:
+                last = torch.zeros_like(last)
+            v = torch.cat([values if not detach_advantages else values.detach(), last])
+            v = v.reshape(steps + 1, envs)
+            terminal = rollout.terminated | (rollout.truncated if truncation_is_terminal
+                                             else False)
+            ended = rollout.terminated | rollout.truncated
+            valid = rollout.valid if use_valid else torch.ones_like(rollout.valid)
+            lam = config.gae_lambda if use_lambda else 1.0
+            advantages = []
+            running = torch.zeros(envs)
+            for t in reversed(range(steps)):
+                delta = (rollout.rewards[t] + config.gamma * (~terminal[t]).float() * v[t + 1]
+                         - v[t])
+                running = delta + config.gamma * lam * (~ended[t]).float() * running
+                running = running * valid[t].float()
+                advantages.insert(0, running)
+            advantages = torch.stack(advantages)
+            returns = (advantages + v[:-1]).detach().reshape(-1)
+            mask = valid.reshape(-1)
+            a = advantages.reshape(-1)[mask]
+            standardise = config.normalize_advantage if normalize is None else normalize
+            if standardise and len(a) > 1:
+                a = (a - a.mean()) / (a.std(correction=correction) + 1e-8)
+            log_probs = distribution.log_prob(rollout.actions.reshape(steps * envs))[mask]
+            policy = -(log_probs * a).mean()
+            total = (policy
+                     + (config.vf_coef if use_vf else 1.0)
+                     * ((values[mask] - returns[mask]) ** 2).mean()
+                     + entropy_sign * config.ent_coef * distribution.entropy()[mask].mean())
+            return total, policy
+
+        loss, policy = loss_of()
         if zero_grad:
             optimizer.zero_grad()
         loss.backward()
         if clip and config.max_grad_norm > 0:
             torch.nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
         optimizer.step()
+        if log == "after":
+            with torch.no_grad():
+                return {"loss": loss_of()[0].item()}
+        if log == "policy":
+            return {"loss": policy.item()}
+        if log == "none":
+            return {"explained_variance": 0.0}
+        if log == "tensor":
+            return {"loss": loss.detach()}
         return {"loss": loss.item()}
 
     return a2c_update
+
+
+def notebook_function(name, **namespace):
+    """The solution notebook's ``name``, defined in a namespace of its own (a notebook's
+    globals) that holds ``namespace``: the building blocks it calls."""
+    cells = json.loads(SOLUTIONS.read_text())["cells"]
+    source = next("".join(c["source"]) for c in cells
+                  if c.get("metadata", {}).get("nbgrader", {}).get("grade_id") == name)
+    globals_ = {"torch": torch, **namespace}
+    exec(compile(source, f"<{name}>", "exec"), globals_)  # noqa: S102  (our own notebook)
+    return globals_[name]
 
 
 # --- every exercise --------------------------------------------------------------------------
@@ -152,9 +199,29 @@ def test_td_cases_hold_terminated_truncated_gamma_0_and_1_and_length_1():
     (make_td_errors(swap=True), ["swapped"]),
     (make_td_errors(subtract=False), ["that is the TD target"]),
     (make_td_errors(discount=False), ["did not discount"]),
+    (make_td_errors(negate=True), ["the sign is flipped"]),
+    (make_td_errors(mask_reward=True), ["you dropped the reward too"]),
 ])
 def test_td_error_slips_are_diagnosed(fn, phrases):
     assert_diagnosed("td_errors", fn, *phrases)
+
+
+def test_every_case_is_in_a_group():
+    for name in ("td_errors", "generalized_advantages", "actor_critic_loss", "a2c_update"):
+        exercise = get_exercise(name)
+        cases = exercise.cases() + exercise.random_cases(np.random.default_rng(0))
+        assert all(c.group for c in cases), name
+        assert len({c.group for c in cases}) >= 4, name
+
+
+def test_a_case_s_hint_is_printed_once():
+    def off_at_the_termination(rewards, values, terminated, truncated, gamma):
+        # right but at a terminated step, where no usual mistake gives its numbers
+        return make_td_errors()(rewards, values, terminated, truncated, gamma) + 0.3 * terminated
+
+    text = assert_diagnosed("td_errors", off_at_the_termination, "a termination at t=1",
+                            "at a terminated step the target is r_t alone", hint=True)
+    assert text.count("the target is r_t alone") == 1
 
 
 def test_td_error_of_the_wrong_shape_is_told_so():
@@ -172,6 +239,8 @@ def test_td_error_of_the_wrong_shape_is_told_so():
     (make_gae(factor="gamma"), ["gamma alone"]),
     (make_gae(add_values=True), ["the value target G^lambda_t"]),
     (make_gae(forward=True), ["forwards"]),
+    (make_gae(factor="lambda"), ["lambda alone"]),
+    (make_gae(bootstrap="ended", stop="never"), ["the recursion"]),
 ])
 def test_gae_slips_are_diagnosed(fn, phrases):
     assert_diagnosed("generalized_advantages", fn, *phrases)
@@ -195,6 +264,9 @@ def test_gae_cases_hold_both_ends_lambda_0_and_1_gamma_0_and_1_and_length_1():
     (make_loss(entropy_sign=1.0), ["entropy term has the wrong sign"]),
     (make_loss(reduce="sum"), ["you summed over the 3 transitions"]),
     (make_loss(value_scale=0.5), ["halved the value loss"]),
+    (make_loss(use_vf=False), ["missing its weight vf_coef"]),
+    (make_loss(entropy_sign=0.0), ["the entropy bonus is missing"]),
+    (make_loss(policy_sign=1.0), ["the policy term has the wrong sign"]),
 ])
 def test_loss_slips_are_diagnosed(fn, phrases):
     assert_diagnosed("actor_critic_loss", fn, *phrases)
@@ -222,9 +294,47 @@ def test_update_cases_hold_truncations_and_terminations():
     (make_update(zero_grad=False), ["call optimizer.zero_grad()"]),
     (make_update(use_valid=False), ["reset-only rows"]),
     (make_update(bootstrap_last=False), ["last step was not bootstrapped"]),
+    (make_update(use_lambda=False), ["lambda was ignored"]),
+    (make_update(normalize=False), ["config.normalize_advantage was not followed"]),
+    (make_update(entropy_sign=1.0), ["the entropy term has the wrong sign"]),
+    (make_update(use_vf=False), ["missing its weight config.vf_coef"]),
 ])
 def test_update_slips_are_diagnosed(fn, phrases):
     assert_diagnosed("a2c_update", fn, *phrases)
+
+
+@pytest.mark.parametrize("fn, phrases", [
+    (make_update(log="after"), ["metrics['loss'] should be", "after optimizer.step()"]),
+    (make_update(log="policy"), ["the policy term alone"]),
+    (make_update(log="none"), ["the metrics should hold 'loss'"]),
+])
+def test_an_update_that_logs_a_wrong_loss_loses_only_the_logged_part(fn, phrases):
+    assert_logged_mistake("a2c_update", fn, *phrases)
+
+
+@pytest.mark.parametrize("fn", [make_update(correction=0), make_update(log="tensor")],
+                         ids=["population std", "loss as a one-element tensor"])
+def test_correct_alternatives_of_the_update_get_full_marks(fn):
+    assert_full_marks("a2c_update", fn)
+
+
+def test_update_cases_standardise_with_lambda_below_1_beside_episode_ends():
+    cases = get_exercise("a2c_update").cases()
+    assert sum(c.inputs["config"].get("normalize_advantage", False)
+               and c.inputs["config"]["gae_lambda"] < 1 for c in cases) >= 3
+    assert all(c.inputs["time_limit"] <= 20 for c in cases)
+
+
+def test_a_building_block_s_mistake_is_charged_once():
+    """The solution's update calls the student's GAE and loss: the visible check runs them (a
+    wrong GAE fails it), the grader runs the update with the reference building blocks."""
+    blocks = {"td_errors": make_td_errors(), "actor_critic_loss": make_loss()}
+    right = notebook_function("a2c_update", generalized_advantages=make_gae(), **blocks)
+    assert report("a2c_update", right).startswith("✓")
+    wrong = notebook_function("a2c_update", generalized_advantages=make_gae(factor="gamma"),
+                              **blocks)
+    assert report("a2c_update", wrong).startswith("✗")
+    assert grader_score("a2c_update", wrong) == 1.0
 
 
 def test_an_update_that_steps_twice_or_returns_nothing_is_told_so():

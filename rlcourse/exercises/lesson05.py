@@ -13,6 +13,7 @@ names the mistake that reproduces the student's numbers.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections.abc import Callable
 from typing import Any, TypedDict
@@ -31,7 +32,9 @@ from rlcourse.algos.a2c import (
 from rlcourse.exercises.harness import (
     StepRecorder,
     actor_critic_updates,
+    as_number,
     case_builder,
+    close,
     compare_run,
     diagnose_rollout_update,
     diagnose_scalar,
@@ -40,7 +43,15 @@ from rlcourse.exercises.harness import (
     step_count,
 )
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
-from rlcourse.exercises.spec import Case, Exercise, WrongOutput, compare_scalars, tensor_to_plain
+from rlcourse.exercises.spec import (
+    LOGGED,
+    Case,
+    Diagnosis,
+    Exercise,
+    WrongOutput,
+    compare_scalars,
+    tensor_to_plain,
+)
 from rlcourse.networks import ActorCritic
 
 LESSON = "05_actor_critic"
@@ -104,6 +115,10 @@ def _td_mistakes(inputs: dict) -> list[tuple[np.ndarray, str]]:
         mistakes.append((_td_variant(r, v, np.zeros_like(term), gamma),
                          f"you bootstrapped at the terminated step ({_first_step(term)}): after "
                          "a terminal state nothing more is paid, so the target is r_t alone"))
+        mistakes.append(((r + gamma * v[1:]) * (1.0 - term) - v[:-1],
+                         f"at the terminated step ({_first_step(term)}) you dropped the reward "
+                         "too: (1 - terminated_t) multiplies only gamma V(s_(t+1)), the target "
+                         "of a terminal step is r_t, not 0"))
     mistakes += [
         (-_td_variant(r, v, term, gamma), "the sign is flipped: delta_t = target - V(s_t), "
                                           "not V(s_t) - target"),
@@ -118,16 +133,22 @@ def _td_mistakes(inputs: dict) -> list[tuple[np.ndarray, str]]:
 
 
 def _compare_td_errors(case: Case, expected: dict, got: dict) -> str | None:
+    # A case's own hint is printed by the check cell: only a case without one gets the
+    # general hint here (once, not twice).
     return diagnose_values(expected, got, _label(case.inputs, "delta"),
-                            case.hint or "delta_t = r_t + gamma (1 - terminated_t) "
-                                         "values[t + 1] - values[t]",
+                            "" if case.hint else "delta_t = r_t + gamma (1 - terminated_t) "
+                                                 "values[t + 1] - values[t]",
                             _td_mistakes(case.inputs))
 
 
 def _rollout_case(name: str, rewards: list, values: list, terminated: list, truncated: list,
-                  gamma: float, hint: str = "", **extra: Any) -> Case:
+                  gamma: float, hint: str = "", group: str = "", **extra: Any) -> Case:
     return Case(name, {"rewards": rewards, "values": values, "terminated": terminated,
-                       "truncated": truncated, "gamma": gamma, **extra}, hint)
+                       "truncated": truncated, "gamma": gamma, **extra}, hint, group)
+
+
+NO_END, ENDS = "no episode end", "termination vs truncation"
+GAMMA_0_1, LENGTH_1, RANDOM = "gamma 0 and 1", "length 1", "random cases"
 
 
 class _Rollout(TypedDict):
@@ -149,23 +170,25 @@ BOTH: _Rollout = dict(rewards=[[1.0, 0.5], [1.0, -1.0], [2.0, 1.0], [0.0, 1.0]],
 def _td_errors_cases() -> list[Case]:
     return [
         _rollout_case("one environment, no episode end", [[1.0], [0.0], [2.0]],
-                      [[0.5], [1.0], [1.5], [2.0]], [[F], [F], [F]], [[F], [F], [F]], 0.9),
+                      [[0.5], [1.0], [1.5], [2.0]], [[F], [F], [F]], [[F], [F], [F]], 0.9,
+                      group=NO_END),
         _rollout_case("a termination at t=1", [[1.0], [1.0], [1.0]],
                       [[2.0], [3.0], [4.0], [5.0]], [[F], [T_], [F]], [[F], [F], [F]], 0.9,
-                      "at a terminated step the target is r_t alone"),
+                      "at a terminated step the target is r_t alone", ENDS),
         _rollout_case("a truncation at t=1: bootstrap from the final observation",
                       [[1.0], [1.0], [1.0]], [[2.0], [3.0], [4.0], [5.0]], [[F], [F], [F]],
                       [[F], [T_], [F]], 0.9,
-                      "truncated steps keep gamma * values[t + 1]: that is V(final observation)"),
-        _rollout_case("both in one rollout, two environments", **BOTH, gamma=0.9),
+                      "truncated steps keep gamma * values[t + 1]: that is V(final observation)",
+                      ENDS),
+        _rollout_case("both in one rollout, two environments", **BOTH, gamma=0.9, group=ENDS),
         _rollout_case("gamma = 0", [[1.0, 2.0], [3.0, 4.0]], [[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]],
                       [[F, F], [F, T_]], [[T_, F], [F, F]], 0.0,
-                      "with gamma = 0, delta_t = r_t - V(s_t)"),
+                      "with gamma = 0, delta_t = r_t - V(s_t)", GAMMA_0_1),
         _rollout_case("gamma = 1", [[1.0], [1.0]], [[0.0], [5.0], [7.0]], [[F], [F]],
-                      [[F], [T_]], 1.0),
+                      [[F], [T_]], 1.0, group=GAMMA_0_1),
         _rollout_case("a rollout of length 1", [[2.0, -1.0, 0.0]], [[1.0, 1.0, 1.0],
                                                                     [3.0, 3.0, 3.0]],
-                      [[T_, F, F]], [[F, T_, F]], 0.99),
+                      [[T_, F, F]], [[F, T_, F]], 0.99, group=LENGTH_1),
     ]
 
 
@@ -180,7 +203,7 @@ def _random_rollout(rng: np.random.Generator, **extra: Any) -> dict:
 
 
 def _td_errors_random(rng: np.random.Generator) -> list[Case]:
-    return [Case(f"random rollout {k + 1}", _random_rollout(rng)) for k in range(6)]
+    return [Case(f"random rollout {k + 1}", _random_rollout(rng), group=RANDOM) for k in range(6)]
 
 
 # --- generalized_advantages(rewards, values, terminated, truncated, gamma, gae_lambda) -> A --
@@ -249,8 +272,8 @@ def _gae_mistakes(inputs: dict) -> list[tuple[np.ndarray, str]]:
 
 def _compare_gae(case: Case, expected: dict, got: dict) -> str | None:
     return diagnose_values(expected, got, _label(case.inputs, "A"),
-                            case.hint or "A_t = delta_t + gamma lambda (1 - ended_t) A_(t+1), "
-                                         "backwards from A_T = 0",
+                            "" if case.hint else "A_t = delta_t + gamma lambda (1 - ended_t) "
+                                                 "A_(t+1), backwards from A_T = 0",
                             _gae_mistakes(case.inputs))
 
 
@@ -259,34 +282,37 @@ def _gae_cases() -> list[Case]:
                            terminated=[[F], [F], [F]], truncated=[[F], [F], [F]])
     return [
         _rollout_case(**plain, name="no episode end, lambda = 0.95", gamma=0.9,
-                      gae_lambda=0.95),
+                      gae_lambda=0.95, group=NO_END),
         _rollout_case(**plain, name="lambda = 0: the TD errors", gamma=0.9, gae_lambda=0.0,
-                      hint="with lambda = 0, A_t = delta_t"),
+                      hint="with lambda = 0, A_t = delta_t", group="lambda 0 and 1"),
         _rollout_case(**plain, name="lambda = 1: the n-step return minus V(s_t)", gamma=0.9,
                       gae_lambda=1.0,
                       hint="with lambda = 1, A_t + V(s_t) is the discounted return to the end "
-                           "of the rollout plus gamma^(T-t) V(s_T)"),
+                           "of the rollout plus gamma^(T-t) V(s_T)", group="lambda 0 and 1"),
         _rollout_case("a termination inside the rollout", [[1.0], [1.0], [1.0], [1.0]],
                       [[2.0], [3.0], [4.0], [5.0], [6.0]], [[F], [T_], [F], [F]],
-                      [[F], [F], [F], [F]], 0.9, gae_lambda=0.9),
+                      [[F], [F], [F], [F]], 0.9, gae_lambda=0.9, group=ENDS),
         _rollout_case("a truncation inside the rollout", [[1.0], [1.0], [1.0], [1.0]],
                       [[2.0], [3.0], [4.0], [5.0], [6.0]], [[F], [F], [F], [F]],
                       [[F], [T_], [F], [F]], 0.9, gae_lambda=0.9,
                       hint="at the truncation: bootstrap from values[t + 1] (the final "
-                           "observation), then cut the recursion"),
-        _rollout_case("both, in two environments", **BOTH, gamma=0.9, gae_lambda=0.95),
+                           "observation), then cut the recursion", group=ENDS),
+        _rollout_case("both, in two environments", **BOTH, gamma=0.9, gae_lambda=0.95,
+                      group=ENDS),
         _rollout_case("gamma = 0", **BOTH, gamma=0.0, gae_lambda=0.95,
-                      hint="with gamma = 0 every A_t = r_t - V(s_t)"),
-        _rollout_case("gamma = 1, lambda = 1", **BOTH, gamma=1.0, gae_lambda=1.0),
+                      hint="with gamma = 0 every A_t = r_t - V(s_t)", group=GAMMA_0_1),
+        _rollout_case("gamma = 1, lambda = 1", **BOTH, gamma=1.0, gae_lambda=1.0,
+                      group=GAMMA_0_1),
         _rollout_case("a rollout of length 1", [[2.0, -1.0, 0.0]],
                       [[1.0, 1.0, 1.0], [3.0, 3.0, 3.0]], [[T_, F, F]], [[F, T_, F]], 0.99,
-                      gae_lambda=0.95, hint="one step: A_0 = delta_0"),
+                      gae_lambda=0.95, hint="one step: A_0 = delta_0", group=LENGTH_1),
     ]
 
 
 def _gae_random(rng: np.random.Generator) -> list[Case]:
     return [Case(f"random rollout {k + 1}",
-                 _random_rollout(rng, gae_lambda=float(rng.choice([0.0, 0.5, 0.95, 1.0]))))
+                 _random_rollout(rng, gae_lambda=float(rng.choice([0.0, 0.5, 0.95, 1.0]))),
+                 group=RANDOM)
             for k in range(6)]
 
 
@@ -375,8 +401,8 @@ def _compare_loss(case: Case, expected: dict, got: dict) -> str | None:
     if message is not None:
         return diagnose_scalar(message, expected["loss"], got["loss"],
                                lambda: _loss_mistakes(case.inputs),
-                               case.hint or ("L = -mean(log_prob * A) + vf_coef * mean((V - "
-                                             "R)^2) - ent_coef * mean(H)"))
+                               "" if case.hint else ("L = -mean(log_prob * A) + vf_coef * "
+                                                     "mean((V - R)^2) - ent_coef * mean(H)"))
     for key, what in (("logits_grad", "d loss / d logits"), ("values_grad", "d loss / d V")):
         message = gradient_difference(expected[key], got[key], what, 1e-5,
                                       "use the tensors you are given, not copies or constants")
@@ -386,10 +412,11 @@ def _compare_loss(case: Case, expected: dict, got: dict) -> str | None:
 
 
 def _loss_case(name: str, logits: list, actions: list, advantages: list, values: list,
-               returns: list, vf_coef: float, ent_coef: float, hint: str = "") -> Case:
+               returns: list, vf_coef: float, ent_coef: float, hint: str = "",
+               group: str = "") -> Case:
     return Case(name, {"logits": logits, "actions": actions, "advantages": advantages,
                        "values": values, "returns": returns, "vf_coef": vf_coef,
-                       "ent_coef": ent_coef}, hint)
+                       "ent_coef": ent_coef}, hint, group)
 
 
 def _loss_cases() -> list[Case]:
@@ -397,16 +424,17 @@ def _loss_cases() -> list[Case]:
     return [
         _loss_case("the policy term only", logits, [0, 1, 1], [1.0, -0.5, 2.0],
                    [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 0.0, 0.0,
-                   "-mean(log_prob * A) over the transitions"),
+                   "-mean(log_prob * A) over the transitions", "the policy term"),
         _loss_case("the value term only", logits, [0, 1, 1], [0.0, 0.0, 0.0],
                    [1.0, 2.0, 0.5], [2.0, 2.0, -0.5], 0.5, 0.0,
-                   "vf_coef * mean((V - R)^2)"),
+                   "vf_coef * mean((V - R)^2)", "the value term"),
         _loss_case("the entropy bonus only", logits, [0, 1, 1], [0.0, 0.0, 0.0],
                    [1.0, 1.0, 1.0], [1.0, 1.0, 1.0], 0.5, 0.1,
-                   "-ent_coef * mean(H): a bonus lowers the loss"),
+                   "-ent_coef * mean(H): a bonus lowers the loss", "the entropy bonus"),
         _loss_case("all three terms", [[0.2, -0.1, 0.4], [1.0, 0.0, -1.0]], [2, 0],
-                   [0.7, -1.3], [0.3, -0.2], [1.0, 0.4], 0.25, 0.01),
-        _loss_case("one transition", [[0.0, 0.0]], [1], [2.0], [1.0], [3.0], 0.5, 0.01),
+                   [0.7, -1.3], [0.3, -0.2], [1.0, 0.4], 0.25, 0.01, group="all three terms"),
+        _loss_case("one transition", [[0.0, 0.0]], [1], [2.0], [1.0], [3.0], 0.5, 0.01,
+                   group=LENGTH_1),
     ]
 
 
@@ -420,7 +448,8 @@ def _loss_random(rng: np.random.Generator) -> list[Case]:
                                        for _ in range(3))
         cases.append(_loss_case(
             f"random batch {k + 1}", logits, actions, advantages, values, returns,
-            float(rng.choice([0.25, 0.5, 1.0])), float(rng.choice([0.0, 0.01, 0.1]))))
+            float(rng.choice([0.25, 0.5, 1.0])), float(rng.choice([0.0, 0.01, 0.1])),
+            group=RANDOM))
     return cases
 
 
@@ -429,24 +458,101 @@ def _loss_random(rng: np.random.Generator) -> list[Case]:
 UPDATE_ENV = "CartPole-v1"
 
 
+LOGGED_KEYS = ("loss", "policy_loss", "value_loss", "entropy")
+"""What an update may log and the check compares: ``loss`` (required) and, if given, its
+parts, the values of the loss stepped with (before ``optimizer.step()``)."""
+LOGGED_RTOL, LOGGED_ATOL = 1e-3, 1e-5
+"""The tolerance of a logged metric: 0.1% (the exercise says so)."""
+
+
+def _logged(metrics: dict, vf_coef: float, ent_coef: float) -> dict:
+    """What an update logged, in one layout whatever it returned: per key of ``LOGGED_KEYS``
+    the number (NaN when absent or not a number) and whether it was given; a ``loss`` not
+    given but whose three parts are is their sum, as the loss is."""
+    values, given = {}, {}
+    for key in LOGGED_KEYS:
+        given[key] = key in metrics
+        try:
+            values[key] = as_number(metrics[key], key) if key in metrics else math.nan
+        except WrongOutput:
+            values[key] = math.nan
+    if not given["loss"] and all(given[key] for key in LOGGED_KEYS[1:]):
+        values["loss"] = (values["policy_loss"] + vf_coef * values["value_loss"]
+                          - ent_coef * values["entropy"])
+        given["loss"] = True
+    return {"logged": values, "logged_given": given}
+
+
 def _call_a2c_update(fn: Callable[..., Any], inputs: dict,
                      alter: Callable[[Rollout], Rollout] | None = None) -> dict:
     """Run ``fn`` for a few updates from a fixed seed, as the trainer would; plain results.
 
     The model, optimiser, vector env and rollouts are built as ``rlcourse.algos.a2c.train``
-    builds them; the gradient each optimiser step used and the final parameters come back
-    as numbers. ``alter`` changes each rollout before ``fn`` sees it (the mistakes below).
+    builds them; the gradient each optimiser step used, what each update logged and the final
+    parameters come back as numbers. ``alter`` changes each rollout before ``fn`` sees it (the
+    mistakes below).
     """
+    config = A2CConfig(env_id=UPDATE_ENV, **inputs["config"])
+
     def describe(index: int, rollout: Rollout, metrics: dict, record: StepRecorder,
                  model: ActorCritic) -> dict:
         return {"steps": record.steps, "grad": record.last_grad,
                 "ended": int((rollout.terminated | rollout.truncated).sum()),
-                "truncated": int(rollout.truncated.sum())}
+                "truncated": int(rollout.truncated.sum()),
+                "reset_rows": int((~rollout.valid).sum()),
+                **_logged(metrics, config.vf_coef, config.ent_coef)}
 
-    config = A2CConfig(env_id=UPDATE_ENV, **inputs["config"])
     return actor_critic_updates(fn, inputs, config, UPDATE_ENV,
                                 lambda model: make_optimizer(model, config), "a2c_update",
                                 describe, alter)
+
+
+def _a2c_loss_of(model: ActorCritic, rollout: Rollout, config: A2CConfig,
+                 correction: int = 1) -> tuple[torch.Tensor, dict[str, float]]:
+    """The trainer's loss of ``rollout`` under ``model`` and its parts (``a2c_update``'s
+    steps), the advantages standardised with ``std(correction=correction)``."""
+    steps, envs = rollout.rewards.shape
+    flat_obs = rollout.obs.reshape((steps + 1) * envs, -1)
+    distribution, all_values = model(flat_obs[: steps * envs])
+    with torch.no_grad():
+        last_values = model.value(flat_obs[steps * envs:])
+    values = torch.cat([all_values.detach(), last_values]).reshape(steps + 1, envs)
+    advantages = generalized_advantages(rollout.rewards, values, rollout.terminated,
+                                        rollout.truncated, config.gamma, config.gae_lambda,
+                                        rollout.valid)
+    returns = advantages + values[:-1]
+    valid = rollout.valid.reshape(-1)
+    flat_advantages = advantages.reshape(-1)[valid]
+    if config.normalize_advantage and len(flat_advantages) > 1:
+        flat_advantages = ((flat_advantages - flat_advantages.mean())
+                           / (flat_advantages.std(correction=correction) + 1e-8))
+    actions = rollout.actions.reshape(steps * envs, *rollout.actions.shape[2:])
+    return a2c_loss(distribution.log_prob(actions)[valid], flat_advantages, all_values[valid],
+                    returns.reshape(-1)[valid], distribution.entropy()[valid], config.vf_coef,
+                    config.ent_coef)
+
+
+def _population_std_update(model: ActorCritic, optimizer: torch.optim.Optimizer,
+                           rollout: Rollout, config: A2CConfig) -> dict[str, float]:
+    """The trainer's update with the advantages standardised by the population std
+    (``unbiased=False``): a correct alternative, since the exercise does not say which std.
+    They differ by a factor sqrt(n / (n - 1)), which no tolerance of a gradient absorbs for a
+    small rollout, so the check tries this one too."""
+    loss, metrics = _a2c_loss_of(model, rollout, config, correction=0)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if config.max_grad_norm > 0:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
+    optimizer.step()
+    return metrics
+
+
+def _logs_after_step(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout,
+                     config: A2CConfig) -> dict[str, float]:
+    """The trainer's update, logging the loss recomputed after ``optimizer.step()`` (a slip)."""
+    a2c_update(model, optimizer, rollout, config)
+    with torch.no_grad():
+        return _a2c_loss_of(model, rollout, config)[1]
 
 
 def _with_config(**changes: Any) -> Callable[..., Any]:
@@ -507,25 +613,145 @@ def _update_variants(inputs: dict) -> list[tuple[Callable[..., Any], Any, str]]:
     return variants
 
 
-def _compare_a2c_update(case: Case, expected: dict, got: dict) -> str | None:
+_RERUNS: dict[tuple[str, str], dict] = {}
+_MAX_RERUNS = 256
+
+
+def _rerun(key: str, update: Callable[..., Any], inputs: dict,
+           alter: Callable[[Rollout], Rollout] | None = None) -> dict:
+    """``_call_a2c_update(update, inputs, alter)`` of a typical slip or alternative, named by
+    ``key``, kept for the next diagnosis of the same case (a run is deterministic): grading a
+    batch diagnoses the same slips on the same cases again and again."""
+    index = (key, json.dumps(inputs, sort_keys=True))
+    if index not in _RERUNS:
+        if len(_RERUNS) >= _MAX_RERUNS:
+            _RERUNS.pop(next(iter(_RERUNS)))
+        _RERUNS[index] = _call_a2c_update(update, inputs, alter)
+    return _RERUNS[index]
+
+
+def _computes_like(expected: dict, got: dict) -> bool:
+    """Whether two runs step alike: one step per update, the same gradients, the same final
+    parameters (what is logged aside)."""
+    return (all(have["steps"] == want["steps"] and close(have["grad"], want["grad"])
+                for want, have in zip(expected["updates"], got["updates"], strict=True))
+            and close(got["parameters"], expected["parameters"]))
+
+
+def _compare_computed(case: Case, expected: dict, got: dict) -> str | None:
     def check(index: int, want: dict, have: dict) -> str | None:
         if have["steps"] != 1:
             return step_count(f"update {index + 1}", "optimizer", have["steps"],
                               "one update takes exactly one step of the optimiser you are given")
         return None
 
+    variants = _update_variants(case.inputs)
+    names = {(id(update), id(alter)): explanation for update, alter, explanation in variants}
+
+    def rerun(update: Callable[..., Any], inputs: dict, alter: Any) -> dict:
+        return _rerun(names[id(update), id(alter)], update, inputs, alter)
+
     def diagnose(index: int) -> str:
         return diagnose_rollout_update(
             case, expected, got, index, f"update {index + 1}: the gradient differs from the "
             "trainer's", "the values of all T + 1 observations (the last without gradient), "
             "GAE with terminated and truncated as given, only the valid rows, G^lambda_t = A_t "
-            "+ V(s_t), the loss of exercise 3, clipping", _update_variants(case.inputs),
-            _call_a2c_update, accumulated="it is this update's gradient plus the last one's: "
+            "+ V(s_t), the loss of exercise 3, clipping", variants,
+            rerun, accumulated="it is this update's gradient plus the last one's: "
                                           "call optimizer.zero_grad() before loss.backward()")
 
     return compare_run(expected, got, check, "the final parameters differ from the trainer's "
                                              "({difference}): change them only through the "
                                              "optimiser's step", diagnose)
+
+
+_PARTS = {"policy_loss": "-mean(log_prob * A) over the valid rows",
+          "value_loss": "mean((V - G^lambda)^2) over the valid rows, without vf_coef",
+          "entropy": "mean(H) over the valid rows, without ent_coef"}
+
+
+def _computed_slip(case: Case, have: float, want: dict) -> str | None:
+    """The slip in the loss whose value, from the trainer's parts, is the loss ``have`` the
+    update logged: then the loss it stepped with was wrong, its gradient only too close to
+    the right one to tell (an entropy term of the wrong sign near the uniform policy, where
+    the entropy's gradient is nearly 0)."""
+    config = A2CConfig(env_id=UPDATE_ENV, **case.inputs["config"])
+    policy, value, entropy = (want["logged"][key] for key in LOGGED_KEYS[1:])
+    slips = [(policy + config.vf_coef * value + config.ent_coef * entropy,
+              "the entropy term has the wrong sign: the loss subtracts ent_coef * mean(H)"),
+             (policy + config.vf_coef * value,
+              "the entropy bonus is missing: the loss subtracts config.ent_coef * mean(H)"),
+             (policy + value - config.ent_coef * entropy,
+              "the value loss is missing its weight config.vf_coef")]
+    right = want["logged"]["loss"]
+    for loss, explanation in slips:
+        if (not math.isclose(loss, right, rel_tol=LOGGED_RTOL, abs_tol=LOGGED_ATOL)
+                and math.isclose(loss, have, rel_tol=LOGGED_RTOL, abs_tol=LOGGED_ATOL)):
+            return explanation
+    return None
+
+
+def _logged_slip(case: Case, index: int, key: str, have: float, want: dict) -> str:
+    """Why the metric ``key`` of update ``index`` is ``have``, not the trainer's."""
+    def near(value: float) -> bool:
+        return math.isclose(have, value, rel_tol=LOGGED_RTOL, abs_tol=LOGGED_ATOL)
+
+    if key == "loss" and near(want["logged"]["policy_loss"]):
+        return ("that is the policy term alone: log the whole loss you stepped with, value "
+                "and entropy terms included")
+    after = _rerun("logged after the step", _logs_after_step, case.inputs)
+    if near(after["updates"][index]["logged"][key]):
+        return ("that is its value after optimizer.step(), with the new parameters: log the "
+                "value of the loss you stepped with, taken before the step (loss.item())")
+    if key == "loss":
+        return ("it should be the value of the loss you called backward() on, taken before "
+                "optimizer.step() (loss.item())")
+    return f"it is {_PARTS[key]}, taken before optimizer.step()"
+
+
+def _compare_logged(case: Case, expected: dict, got: dict) -> str | Diagnosis | None:
+    """The first metric an update logged wrong (its steps are right): a logged part, unless
+    the loss it logs is the one a slip in the loss gives (then the loss it stepped with was
+    wrong, its gradient only too close to the right one to tell)."""
+    for index, (want, have) in enumerate(zip(expected["updates"], got["updates"],
+                                             strict=True)):
+        label = f"update {index + 1}"
+        if not have["logged_given"]["loss"]:
+            return Diagnosis(f"{label}: the metrics should hold 'loss', the value of the loss "
+                             "you stepped with (return {'loss': loss.item()}); the trainer "
+                             "logs it", LOGGED)
+        for key in LOGGED_KEYS:
+            if not have["logged_given"][key]:
+                continue
+            value, wanted = have["logged"][key], want["logged"][key]
+            if math.isnan(wanted):  # a rollout of reset-only rows: nothing to average
+                continue
+            if math.isnan(value):
+                return Diagnosis(f"{label}: metrics[{key!r}] should be a number (a float): "
+                                 "return loss.item(), not the tensor", LOGGED)
+            if not math.isclose(value, wanted, rel_tol=LOGGED_RTOL, abs_tol=LOGGED_ATOL):
+                slip = _computed_slip(case, value, want) if key == "loss" else None
+                if slip is not None:
+                    return (f"{label}: the loss you stepped with is {value:.5g}, the "
+                            f"trainer's {wanted:.5g}: {slip}")
+                return Diagnosis(f"{label}: metrics[{key!r}] should be {wanted:.5g}, you "
+                                 f"returned {value:.5g}: "
+                                 f"{_logged_slip(case, index, key, value, want)}", LOGGED)
+    return None
+
+
+def _compare_a2c_update(case: Case, expected: dict, got: dict) -> str | Diagnosis | None:
+    """What the update computes (steps, gradients, parameters) first, then what it logs.
+
+    Standardised advantages may use either std (they differ by n / (n - 1) in the variance
+    and the exercise does not say which): a run that steps as the population std's does is
+    compared with that run."""
+    if (case.inputs["config"].get("normalize_advantage", False)
+            and not _computes_like(expected, got)):
+        alternative = _rerun("the population std", _population_std_update, case.inputs)
+        if _computes_like(alternative, got):
+            expected = alternative
+    return _compare_computed(case, expected, got) or _compare_logged(case, expected, got)
 
 
 _update_case = case_builder({"num_envs": 4, "n_steps": 8, "hidden_sizes": [16],
@@ -534,34 +760,47 @@ _update_case = case_builder({"num_envs": 4, "n_steps": 8, "hidden_sizes": [16],
 """``_update_case(name, seed, time_limit=500, updates=3, **config)``."""
 
 
+def _grouped(group: str, case: Case) -> Case:
+    return dataclasses.replace(case, group=group)
+
+
 def _a2c_update_cases() -> list[Case]:
+    # Each case's rollouts hold terminations, truncations (its time limit) and the reset-only
+    # rows that follow them, but for the one of length 1; lambda < 1 and standardised
+    # advantages appear beside termination and truncation.
     return [
-        _update_case("4 environments, 8 steps, lambda 0.95", 0),
-        _update_case("a time limit of 20 steps: truncations and terminations in the rollouts",
-                     1, time_limit=20, n_steps=16),
-        _update_case("entropy bonus and standardised advantages", 2, ent_coef=0.05,
-                     normalize_advantage=True, time_limit=18, n_steps=16),
-        _update_case("lambda = 1, RMSprop, vf_coef 0.25", 3, gae_lambda=1.0,
-                     optimizer="rmsprop", learning_rate=7e-4, vf_coef=0.25, time_limit=16,
-                     n_steps=12, updates=4),
-        _update_case("a shared trunk, gamma = 1", 4, shared_trunk=True, gamma=1.0,
-                     time_limit=15, n_steps=10),
-        _update_case("one environment, n_steps = 1", 5, num_envs=1, n_steps=1, updates=4),
-        _update_case("no clipping, gamma = 0", 6, max_grad_norm=0.0, gamma=0.0, time_limit=16,
-                     n_steps=12),
+        _grouped("lambda < 1, standardised advantages", _update_case(
+            "4 environments, 8 steps, lambda 0.95", 0, time_limit=9, normalize_advantage=True)),
+        _grouped(ENDS, _update_case(
+            "a time limit of 20 steps: truncations and terminations in the rollouts", 1,
+            time_limit=20, n_steps=16)),
+        _grouped("entropy bonus", _update_case(
+            "entropy bonus and standardised advantages", 2, ent_coef=0.05,
+            normalize_advantage=True, time_limit=18, n_steps=16)),
+        _grouped("lambda 1, RMSprop, vf_coef", _update_case(
+            "lambda = 1, RMSprop, vf_coef 0.25", 3, gae_lambda=1.0, optimizer="rmsprop",
+            learning_rate=7e-4, vf_coef=0.25, time_limit=16, n_steps=12, updates=4)),
+        _grouped(GAMMA_0_1, _update_case(
+            "a shared trunk, gamma = 1", 4, shared_trunk=True, gamma=1.0, time_limit=15,
+            n_steps=10, normalize_advantage=True)),
+        _grouped(LENGTH_1, _update_case("one environment, n_steps = 1", 5, num_envs=1,
+                                        n_steps=1, updates=4, time_limit=2)),
+        _grouped(GAMMA_0_1, _update_case(
+            "no clipping, gamma = 0", 6, max_grad_norm=0.0, gamma=0.0, time_limit=16,
+            n_steps=12)),
     ]
 
 
 def _a2c_update_random(rng: np.random.Generator) -> list[Case]:
     cases = []
     for k in range(3):
-        cases.append(_update_case(
+        cases.append(_grouped(RANDOM, _update_case(
             f"random settings {k + 1}", int(rng.integers(0, 2**31)),
             time_limit=int(rng.choice([8, 15, 500])), num_envs=int(rng.integers(1, 5)),
             n_steps=int(rng.integers(1, 17)), gae_lambda=float(rng.choice([0.0, 0.9, 1.0])),
             ent_coef=float(rng.choice([0.0, 0.01])),
             normalize_advantage=bool(rng.random() < 0.5),
-            shared_trunk=bool(rng.random() < 0.3)))
+            shared_trunk=bool(rng.random() < 0.3))))
     return cases
 
 
@@ -611,6 +850,7 @@ EXERCISES = [
     Exercise("actor_critic_loss", LESSON, _loss_reference, _call_loss, _compare_loss,
              _loss_cases, _loss_random),
     Exercise("a2c_update", LESSON, a2c_update, _call_a2c_update, _compare_a2c_update,
-             _a2c_update_cases, _a2c_update_random),
+             _a2c_update_cases, _a2c_update_random, logged_share=1 / 3,
+             graded_with=("td_errors", "generalized_advantages", "actor_critic_loss")),
     *QUESTIONS,
 ]
