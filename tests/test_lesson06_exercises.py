@@ -2,6 +2,7 @@
 at least three typical wrong implementations fail the visible check with their own diagnosis
 and lose points with the grader's own judging code."""
 
+import numpy as np
 import pytest
 import torch
 from exercise_checking import (
@@ -9,6 +10,7 @@ from exercise_checking import (
     assert_diagnosed,
     assert_each_wrong_answer_explained,
     assert_full_marks,
+    assert_logged_mistake,
     assert_reference_passes,
     report,
 )
@@ -24,7 +26,8 @@ NAMES = [e.name for e in exercises_for_lesson(LESSON)]
 # --- independent solutions, as a student would write them, with flags for the usual slips ----
 
 def make_share(create=True, share_stats=True, share_step=True, names_from=None, shape="like",
-               step_kind="tensor", first_only=False, start=0.0, returns=True):
+               step_kind="tensor", first_only=False, start=0.0, returns=True,
+               first_group_only=False, one_step=False, step_factory=None):
     """A student's ``share_optimizer_state``; each flag plants one typical mistake."""
 
     def share_optimizer_state(optimizer, names):
@@ -33,12 +36,18 @@ def make_share(create=True, share_stats=True, share_step=True, names_from=None, 
                 for parameter in group["params"]:
                     parameter.share_memory_()
             return optimizer
-        for group in optimizer.param_groups:
+        common = torch.zeros(()).share_memory_()
+        groups = optimizer.param_groups[:1] if first_group_only else optimizer.param_groups
+        for group in groups:
             for index, parameter in enumerate(group["params"]):
                 if first_only and index > 0:
                     break
                 state = optimizer.state[parameter]
-                if step_kind == "tensor":
+                if one_step:
+                    state["step"] = common
+                elif step_factory is not None:
+                    state["step"] = step_factory().share_memory_()
+                elif step_kind == "tensor":
                     step = torch.zeros(())
                     state["step"] = step.share_memory_() if share_step else step
                 else:
@@ -54,7 +63,8 @@ def make_share(create=True, share_stats=True, share_step=True, names_from=None, 
 
 def make_update(hand_over=True, bootstrap_terminal=False, bootstrap_truncated=True,
                 bootstrap_last=True, detach_advantage=True, entropy_sign=-1.0, step_local=False,
-                zero_grad=True, clip=True, use_valid=True, use_lambda=True, global_forward=False):
+                zero_grad=True, clip=True, use_valid=True, use_lambda=True, global_forward=False,
+                log="before"):
     """A student's A3C update (about 30 lines, the paper's backward loop for the returns);
     each flag plants one typical mistake."""
 
@@ -102,6 +112,12 @@ def make_update(hand_over=True, bootstrap_terminal=False, bootstrap_truncated=Tr
                                      strict=True):
                 shared.grad = local.grad
         optimizer.step()
+        if log == "policy":
+            return {"loss": -(log_probs[valid] * advantages[valid]).mean().item()}
+        if log == "none":
+            return {}
+        if log == "tensor":
+            return {"loss": loss.detach()}
         return {"loss": loss.item()}
 
     return a3c_update
@@ -151,9 +167,32 @@ def test_share_cases_hold_both_optimisers_and_extra_statistics():
     (make_share(first_only=True), ["parameter 1", "has no state"]),
     (make_share(start=1.0), ["does not start at zero"]),
     (make_share(returns=False), ["should return the optimizer"]),
+    (make_share(first_group_only=True), ["param_groups[1] have no state",
+                                         "not only param_groups[0]"]),
+    (make_share(one_step=True), ["share one 'step' tensor", "its own step counter"]),
 ])
 def test_share_slips_are_diagnosed(fn, phrases):
     assert_diagnosed("share_optimizer_state", fn, *phrases)
+
+
+@pytest.mark.parametrize("fn", [make_share(step_factory=lambda: torch.tensor(0.0)),
+                                make_share(step_factory=lambda: torch.zeros((),
+                                                                           dtype=torch.float32))],
+                         ids=["torch.tensor(0.0)", "zeros with a dtype"])
+def test_correct_alternatives_of_the_shared_state_get_full_marks(fn):
+    assert_full_marks("share_optimizer_state", fn)
+
+
+def test_every_case_is_in_a_group():
+    for name in ("share_optimizer_state", "a3c_update"):
+        exercise = get_exercise(name)
+        cases = exercise.cases() + exercise.random_cases(np.random.default_rng(0))
+        assert all(c.group for c in cases), name
+        assert len({c.group for c in cases}) >= 4, name
+    share = get_exercise("share_optimizer_state").cases()
+    assert any(c.inputs["groups"] == 2 for c in share)
+    updates = get_exercise("a3c_update").cases()
+    assert sum(c.inputs["config"].get("gae_lambda", 1.0) < 1 for c in updates) >= 4
 
 
 def test_the_check_steps_the_optimiser_in_a_real_forked_worker():
@@ -208,6 +247,18 @@ def test_the_attached_advantage_variant_differs_only_in_the_critic():
 ])
 def test_update_slips_are_diagnosed(fn, phrases):
     assert_diagnosed("a3c_update", fn, *phrases)
+
+
+@pytest.mark.parametrize("fn, phrases", [
+    (make_update(log="policy"), ["the policy term alone"]),
+    (make_update(log="none"), ["the metrics should hold 'loss'"]),
+])
+def test_an_update_that_logs_a_wrong_loss_loses_only_the_logged_part(fn, phrases):
+    assert_logged_mistake("a3c_update", fn, *phrases)
+
+
+def test_a_loss_logged_as_a_one_element_tensor_gets_full_marks():
+    assert_full_marks("a3c_update", make_update(log="tensor"))
 
 
 def test_an_update_that_steps_twice_or_returns_nothing_is_told_so():

@@ -671,17 +671,21 @@ _PARTS = {"policy_loss": "-mean(log_prob * A) over the valid rows",
 
 
 def _computed_slip(case: Case, have: float, want: dict) -> str | None:
+    config = A2CConfig(env_id=UPDATE_ENV, **case.inputs["config"])
+    return loss_slip(have, want, config.vf_coef, config.ent_coef)
+
+
+def loss_slip(have: float, want: dict, vf_coef: float, ent_coef: float) -> str | None:
     """The slip in the loss whose value, from the trainer's parts, is the loss ``have`` the
     update logged: then the loss it stepped with was wrong, its gradient only too close to
     the right one to tell (an entropy term of the wrong sign near the uniform policy, where
     the entropy's gradient is nearly 0)."""
-    config = A2CConfig(env_id=UPDATE_ENV, **case.inputs["config"])
     policy, value, entropy = (want["logged"][key] for key in LOGGED_KEYS[1:])
-    slips = [(policy + config.vf_coef * value + config.ent_coef * entropy,
+    slips = [(policy + vf_coef * value + ent_coef * entropy,
               "the entropy term has the wrong sign: the loss subtracts ent_coef * mean(H)"),
-             (policy + config.vf_coef * value,
+             (policy + vf_coef * value,
               "the entropy bonus is missing: the loss subtracts config.ent_coef * mean(H)"),
-             (policy + value - config.ent_coef * entropy,
+             (policy + value - ent_coef * entropy,
               "the value loss is missing its weight config.vf_coef")]
     right = want["logged"]["loss"]
     for loss, explanation in slips:

@@ -15,6 +15,7 @@ state PyTorch creates on the first step (in one process that is the same arithme
 from __future__ import annotations
 
 import dataclasses
+import math
 import multiprocessing as mp
 from collections.abc import Callable
 from typing import Any
@@ -38,8 +39,9 @@ from rlcourse.exercises.harness import (
     seeded_rollouts,
     step_count,
 )
+from rlcourse.exercises.lesson05 import LOGGED_ATOL, LOGGED_KEYS, LOGGED_RTOL, _logged, loss_slip
 from rlcourse.exercises.questions import multiple_choice, numeric_answer
-from rlcourse.exercises.spec import Case, Exercise, WrongOutput
+from rlcourse.exercises.spec import LOGGED, Case, Diagnosis, Exercise, WrongOutput
 from rlcourse.networks import ActorCritic, ActorCriticSpec, policy_spec_for
 from rlcourse.threads import torch_threads
 
@@ -122,13 +124,23 @@ def _call_share(fn: Callable[..., Any], inputs: dict) -> dict:
     forked worker and look at what the main process sees; plain results."""
     model = _tiny_model(inputs["seed"], inputs["hidden"])
     parameters = list(model.parameters())
-    optimizer = _OPTIMIZERS[inputs["optimizer"]](parameters, lr=inputs["lr"], foreach=False,
+    groups = inputs.get("groups", 1)
+    half = len(parameters) // 2
+    param_groups = ([{"params": parameters}] if groups == 1 else
+                    [{"params": parameters[:half]},
+                     {"params": parameters[half:], "lr": inputs["lr"] / 2}])
+    group_of = [0] * (half if groups > 1 else len(parameters)) + [1] * (
+        len(parameters) - half if groups > 1 else 0)
+    optimizer = _OPTIMIZERS[inputs["optimizer"]](param_groups, lr=inputs["lr"], foreach=False,
                                                  **inputs["options"])
     returned = fn(optimizer, tuple(inputs["names"]))
     if returned is not optimizer:
         raise WrongOutput("share_optimizer_state should return the optimizer it was given "
                           f"(make_shared_optimizer returns it), got {type(returned).__name__}")
     summary = _state_summary(optimizer, parameters)
+    steps = [optimizer.state[p]["step"] for p in parameters
+             if isinstance(optimizer.state.get(p, {}).get("step"), torch.Tensor)]
+    one_step = len({id(step) for step in steps}) < len(steps)
     context = mp.get_context("fork")
     receive, send = context.Pipe(duplex=False)
     worker = context.Process(target=_worker_steps, daemon=True,
@@ -148,7 +160,8 @@ def _call_share(fn: Callable[..., Any], inputs: dict) -> dict:
     except Exception as error:  # noqa: BLE001
         main_error = f"{type(error).__name__}: {error}"[:300]
     return {"summary": summary, "worker": worker_report, "seen": seen, "main_error": main_error,
-            "final": flat(parameters), "shapes": [list(p.shape) for p in parameters]}
+            "final": flat(parameters), "shapes": [list(p.shape) for p in parameters],
+            "group_of": group_of, "one_step": one_step}
 
 
 def _describe_shape(shape: list[int]) -> str:
@@ -165,6 +178,13 @@ def _compare_summary(case: Case, expected: dict, got: dict) -> str | None:
                 "inside whichever process steps first and in that process's own memory, so "
                 "each worker would keep statistics of its own (sharing the parameters is not "
                 "enough); create 'step' and every statistic now, in shared memory")
+    group_of = got["group_of"]
+    stateless = {g for g, state in zip(group_of, states, strict=True) if state is None}
+    if stateless and 0 not in stateless and all(
+            state is not None for g, state in zip(group_of, states, strict=True) if g == 0):
+        return (f"the parameters of param_groups[{min(stateless)}] have no state: the "
+                f"optimizer has {max(group_of) + 1} parameter groups; loop over every group of "
+                "optimizer.param_groups, not only param_groups[0]")
     for index, state in enumerate(states):
         where = f"parameter {index} (shape {_describe_shape(shapes[index])})"
         if state is None:
@@ -221,6 +241,11 @@ def _compare_share(case: Case, expected: dict, got: dict) -> str | None:
     message = _compare_summary(case, expected, got)
     if message is not None:
         return message
+    if got["one_step"]:
+        return ("the parameters share one 'step' tensor: each parameter needs its own step "
+                "counter (a new torch.zeros(()) for each one), since step() adds 1 to it at "
+                "every parameter's update, so one shared counter runs as many times too fast "
+                "as there are parameters (and Adam's bias correction with it)")
     k = case.inputs["worker_steps"]
     if got["worker"] != "ok":
         return f"the forked worker's optimizer.step() failed: {got['worker']}"
@@ -242,9 +267,11 @@ def _compare_share(case: Case, expected: dict, got: dict) -> str | None:
 
 
 def _share_case(name: str, optimizer: str, names: list[str], seed: int, hidden: list[int],
-                worker_steps: int = 2, lr: float = 0.01, hint: str = "", **options: Any) -> Case:
+                worker_steps: int = 2, lr: float = 0.01, hint: str = "", group: str = "",
+                groups: int = 1, **options: Any) -> Case:
     return Case(name, {"optimizer": optimizer, "names": names, "options": options, "seed": seed,
-                       "hidden": hidden, "worker_steps": worker_steps, "lr": lr}, hint)
+                       "hidden": hidden, "worker_steps": worker_steps, "lr": lr,
+                       "groups": groups}, hint, group)
 
 
 _NAMES = {"adam": ["exp_avg", "exp_avg_sq"], "rmsprop": ["square_avg"]}
@@ -252,17 +279,24 @@ _NAMES = {"adam": ["exp_avg", "exp_avg_sq"], "rmsprop": ["square_avg"]}
 
 def _share_cases() -> list[Case]:
     return [
-        _share_case("Adam, the two moments", "adam", _NAMES["adam"], 0, [4]),
+        _share_case("Adam, the two moments", "adam", _NAMES["adam"], 0, [4], group="Adam"),
         _share_case("RMSprop, the paper's shared statistic g", "rmsprop", _NAMES["rmsprop"], 1,
-                    [4], alpha=0.99, eps=1e-5),
+                    [4], alpha=0.99, eps=1e-5, group="RMSprop"),
         _share_case("RMSprop with momentum, centred: four entries per parameter", "rmsprop",
                     ["square_avg", "momentum_buffer", "grad_avg"], 2, [3, 5], momentum=0.9,
-                    centered=True, hint="create 'step' and every name in names"),
+                    centered=True, hint="create 'step' and every name in names",
+                    group="more statistics"),
         _share_case("Adam with amsgrad: a third statistic", "adam",
-                    ["exp_avg", "exp_avg_sq", "max_exp_avg_sq"], 3, [6], amsgrad=True),
-        _share_case("one step in the worker", "adam", _NAMES["adam"], 4, [2], worker_steps=1),
+                    ["exp_avg", "exp_avg_sq", "max_exp_avg_sq"], 3, [6], amsgrad=True,
+                    group="more statistics"),
+        _share_case("one step in the worker", "adam", _NAMES["adam"], 4, [2], worker_steps=1,
+                    group="steps in the worker"),
         _share_case("three steps in the worker, a larger network", "rmsprop",
-                    _NAMES["rmsprop"], 5, [8, 8], worker_steps=3, alpha=0.9),
+                    _NAMES["rmsprop"], 5, [8, 8], worker_steps=3, alpha=0.9,
+                    group="steps in the worker"),
+        _share_case("two parameter groups (the policy's and the value's step sizes)", "adam",
+                    _NAMES["adam"], 6, [4], groups=2, group="parameter groups",
+                    hint="every group of optimizer.param_groups"),
     ]
 
 
@@ -274,7 +308,8 @@ def _share_random(rng: np.random.Generator) -> list[Case]:
         cases.append(_share_case(f"random optimiser {k + 1}", kind, _NAMES[kind],
                                  int(rng.integers(0, 2**31)), hidden,
                                  worker_steps=int(rng.integers(1, 4)),
-                                 lr=float(rng.choice([1e-3, 1e-2]))))
+                                 lr=float(rng.choice([1e-3, 1e-2])), group="random cases",
+                                 groups=int(rng.integers(1, 3))))
     return cases
 
 
@@ -326,7 +361,7 @@ def _call_a3c_update(fn: Callable[..., Any], inputs: dict,
             forwards = {"global_forwards": 0}
             handles = _count_grad_forwards(global_model, forwards)
             try:
-                _, record = run_update(fn, (local_model, global_model, optimizer,
+                metrics, record = run_update(fn, (local_model, global_model, optimizer,
                                             alter(rollout) if alter else rollout, config),
                                        optimizer, global_model.parameters(), "a3c_update",
                                        "the worker sends it to the main process")
@@ -341,7 +376,8 @@ def _call_a3c_update(fn: Callable[..., Any], inputs: dict,
                             "length": int(rollout.valid.sum()),
                             "terminated": int(rollout.terminated.sum()),
                             "truncated": int(rollout.truncated.sum()),
-                            "reset_row": not bool(rollout.valid.all())})
+                            "reset_row": not bool(rollout.valid.all()),
+                            **_logged(metrics, config.vf_coef, config.ent_coef)})
     return {"updates": updates, "parameters": flat(global_model.parameters())}
 
 
@@ -447,7 +483,7 @@ def _update_variants(inputs: dict) -> list[tuple[Callable[..., Any], Any, str]]:
     return variants
 
 
-def _compare_a3c_update(case: Case, expected: dict, got: dict) -> str | None:
+def _compare_a3c_update(case: Case, expected: dict, got: dict) -> str | Diagnosis | None:
     def check(index: int, want: dict, have: dict) -> str | None:
         label = f"update {index + 1}"
         if have["steps"] == 0 and have["local_changed"]:
@@ -481,9 +517,43 @@ def _compare_a3c_update(case: Case, expected: dict, got: dict) -> str | None:
             "and of rollout.obs[-1] without, the returns backwards from the bootstrap, only the "
             "valid rows, the loss, clipping", _update_variants(case.inputs), _call_a3c_update)
 
-    return compare_run(expected, got, check, "the final shared parameters differ from the "
-                                             "reference's ({difference}): change them only "
-                                             "through the optimizer's step", diagnose)
+    return (compare_run(expected, got, check, "the final shared parameters differ from the "
+                                              "reference's ({difference}): change them only "
+                                              "through the optimizer's step", diagnose)
+            or _compare_logged(case, expected, got))
+
+
+def _compare_logged(case: Case, expected: dict, got: dict) -> str | Diagnosis | None:
+    """The first metric an update logged wrong, its steps right: the logged part."""
+    for index, (want, have) in enumerate(zip(expected["updates"], got["updates"],
+                                             strict=True)):
+        label = f"update {index + 1}"
+        if not have["logged_given"]["loss"]:
+            return Diagnosis(f"{label}: the metrics should hold 'loss', the value of the loss "
+                             "you stepped with (return {'loss': loss.item()}); the worker "
+                             "sends it to the main process", LOGGED)
+        for key in LOGGED_KEYS:
+            value, wanted = have["logged"][key], want["logged"][key]
+            if not have["logged_given"][key] or math.isnan(wanted):
+                continue
+            if math.isnan(value):
+                return Diagnosis(f"{label}: metrics[{key!r}] should be a number (a float): "
+                                 "return loss.item(), not the tensor", LOGGED)
+            if not math.isclose(value, wanted, rel_tol=LOGGED_RTOL, abs_tol=LOGGED_ATOL):
+                config = A3CConfig(env_id=UPDATE_ENV, **case.inputs["config"])
+                slip = (loss_slip(value, want, config.vf_coef, config.ent_coef)
+                        if key == "loss" else None)
+                if slip is not None:  # a wrong loss whose gradient is too close to tell
+                    return (f"{label}: the loss you stepped with is {value:.5g}, the "
+                            f"reference's {wanted:.5g}: {slip}")
+                after = ("" if key != "loss" or not math.isclose(
+                    value, want["logged"]["policy_loss"], rel_tol=LOGGED_RTOL,
+                    abs_tol=LOGGED_ATOL) else "that is the policy term alone; ")
+                return Diagnosis(f"{label}: metrics[{key!r}] should be {wanted:.5g}, you "
+                                 f"returned {value:.5g}: {after}log the value of the loss you "
+                                 "called backward() on, taken before optimizer.step() "
+                                 "(loss.item())", LOGGED)
+    return None
 
 
 _update_case = case_builder({"t_max": 5, "hidden_sizes": [16], "value_hidden_sizes": [16],
@@ -492,34 +562,45 @@ _update_case = case_builder({"t_max": 5, "hidden_sizes": [16], "value_hidden_siz
 """``_update_case(name, seed, time_limit=500, updates=4, **config)``."""
 
 
+def _grouped(group: str, case: Case) -> Case:
+    return dataclasses.replace(case, group=group)
+
+
 def _a3c_update_cases() -> list[Case]:
+    ends = "termination vs truncation"
     return [
-        _update_case("t_max = 5, n-step returns (lambda = 1), shared RMSprop", 0),
-        _update_case("a time limit of 7 steps: truncations, then the reset-only row", 1,
-                     time_limit=7, updates=6),
-        _update_case("episodes that terminate inside the updates", 2, t_max=8, updates=8,
-                     learning_rate=0.01),
-        _update_case("GAE lambda = 0.95, Adam, as the CartPole defaults", 3, gae_lambda=0.95,
-                     optimizer="adam", learning_rate=1e-3, t_max=8, time_limit=11, updates=5),
-        _update_case("entropy bonus 0.05, vf_coef 0.25", 4, ent_coef=0.05, vf_coef=0.25,
-                     time_limit=9, updates=5),
-        _update_case("a shared trunk, gamma = 1", 5, shared_trunk=True, gamma=1.0,
-                     time_limit=12, updates=5),
-        _update_case("t_max = 1", 6, t_max=1, updates=5),
-        _update_case("gamma = 0, no clipping", 7, gamma=0.0, max_grad_norm=0.0, time_limit=8,
-                     updates=5),
+        _grouped("n-step returns", _update_case(
+            "t_max = 5, n-step returns (lambda = 1), shared RMSprop", 0)),
+        _grouped(ends, _update_case(
+            "a time limit of 7 steps: truncations, then the reset-only row", 1, time_limit=7,
+            updates=6, gae_lambda=0.9)),
+        _grouped(ends, _update_case("episodes that terminate inside the updates", 2, t_max=8,
+                                    updates=8, learning_rate=0.01, gae_lambda=0.95)),
+        _grouped("lambda < 1, Adam", _update_case(
+            "GAE lambda = 0.95, Adam, as the CartPole defaults", 3, gae_lambda=0.95,
+            optimizer="adam", learning_rate=1e-3, t_max=8, time_limit=11, updates=5)),
+        _grouped("entropy and value weights", _update_case(
+            "entropy bonus 0.05, vf_coef 0.25", 4, ent_coef=0.05, vf_coef=0.25, time_limit=9,
+            updates=5, gae_lambda=0.9)),
+        _grouped("gamma 0 and 1", _update_case("a shared trunk, gamma = 1", 5,
+                                               shared_trunk=True, gamma=1.0, time_limit=12,
+                                               updates=5)),
+        _grouped("length 1", _update_case("t_max = 1", 6, t_max=1, updates=5)),
+        _grouped("gamma 0 and 1", _update_case("gamma = 0, no clipping", 7, gamma=0.0,
+                                               max_grad_norm=0.0, time_limit=8, updates=5,
+                                               gae_lambda=0.95)),
     ]
 
 
 def _a3c_update_random(rng: np.random.Generator) -> list[Case]:
     cases = []
     for k in range(3):
-        cases.append(_update_case(
+        cases.append(_grouped("random cases", _update_case(
             f"random settings {k + 1}", int(rng.integers(0, 2**31)),
             time_limit=int(rng.choice([6, 11, 500])), updates=int(rng.integers(3, 7)),
             t_max=int(rng.integers(1, 9)), gae_lambda=float(rng.choice([0.9, 1.0])),
             optimizer=str(rng.choice(["rmsprop", "adam"])),
-            ent_coef=float(rng.choice([0.0, 0.01])), shared_trunk=bool(rng.random() < 0.3)))
+            ent_coef=float(rng.choice([0.0, 0.01])), shared_trunk=bool(rng.random() < 0.3))))
     return cases
 
 
@@ -566,7 +647,10 @@ QUESTIONS = [
 EXERCISES = [
     Exercise("share_optimizer_state", LESSON, share_optimizer_state, _call_share,
              _compare_share, _share_cases, _share_random),
+    # graded_with stays empty: the update calls no other exercise of this lesson (its
+    # returns are its own loop; share_optimizer_state builds the trainer's optimiser, not
+    # anything the update calls).
     Exercise("a3c_update", LESSON, a3c_update, _call_a3c_update, _compare_a3c_update,
-             _a3c_update_cases, _a3c_update_random),
+             _a3c_update_cases, _a3c_update_random, logged_share=1 / 3, graded_with=()),
     *QUESTIONS,
 ]
