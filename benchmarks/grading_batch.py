@@ -3,7 +3,7 @@
     python benchmarks/grading_batch.py [--per-lesson] [--batch 40] [--repeats 1] [--jobs 2]
 
 ``--per-lesson`` (the default when nothing is chosen): each lesson's solved notebook from
-``solutions/`` graded alone (``jobs=1``, the bubblewrap sandbox, a fresh output folder, so
+``solutions/`` graded alone ``--repeats`` times, the median printed (``jobs=1``, the bubblewrap sandbox, a fresh output folder, so
 nothing is reused from ``.partial``): wall-clock seconds for that one submission, which
 include computing the expected outputs of every case in the grader's process.
 
@@ -50,16 +50,19 @@ def _timed(paths: list[Path], jobs: int, backend: str, timeout: float) -> float:
     return seconds
 
 
-def per_lesson(timeout: float) -> None:
-    print("| lesson | exercises | seconds for one submission (jobs=1) |")
+def per_lesson(timeout: float, repeats: int) -> None:
+    print(f"| lesson | exercises | median seconds for one submission (jobs=1, {repeats} "
+          "runs) |")
     print("|---|---|---|")
     for path in _solved():
-        with tempfile.TemporaryDirectory(prefix="rlcourse-bench-sub-") as folder:
-            copy = Path(folder) / path.name
-            shutil.copy(path, copy)
-            seconds = _timed([copy], 1, "local", timeout)
-        print(f"| {path.stem} | {len(exercises_for_lesson(path.stem))} | {seconds:.1f} |",
-              flush=True)
+        times = []
+        for _ in range(repeats):
+            with tempfile.TemporaryDirectory(prefix="rlcourse-bench-sub-") as folder:
+                copy = Path(folder) / path.name
+                shutil.copy(path, copy)
+                times.append(_timed([copy], 1, "local", timeout))
+        print(f"| {path.stem} | {len(exercises_for_lesson(path.stem))} | "
+              f"{statistics.median(times):.1f} |", flush=True)
 
 
 def batch(size: int, jobs: int, repeats: int, timeout: float) -> None:
@@ -91,7 +94,7 @@ def main() -> None:
     parser.add_argument("--timeout", type=float, default=600.0)
     args = parser.parse_args()
     if args.per_lesson or not args.batch:
-        per_lesson(args.timeout)
+        per_lesson(args.timeout, args.repeats)
     if args.batch:
         batch(args.batch, args.jobs, args.repeats, args.timeout)
 
