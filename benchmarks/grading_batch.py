@@ -3,9 +3,10 @@
     python benchmarks/grading_batch.py [--per-lesson] [--batch 40] [--repeats 1] [--jobs 2]
 
 ``--per-lesson`` (the default when nothing is chosen): each lesson's solved notebook from
-``solutions/`` graded alone ``--repeats`` times, the median printed (``jobs=1``, the bubblewrap sandbox, a fresh output folder, so
-nothing is reused from ``.partial``): wall-clock seconds for that one submission, which
-include computing the expected outputs of every case in the grader's process.
+``solutions/`` graded alone ``--repeats`` times, the median printed (``jobs=1``, the
+bubblewrap sandbox, a fresh output folder, so nothing is reused from ``.partial``):
+wall-clock seconds for that one submission, which include computing the expected outputs of
+every case in the grader's process.
 
 ``--batch N``: N submissions (copies of the solved notebooks, one lesson after another, each
 its own student) graded with the local backend and ``--jobs`` threads, then with the Ray
