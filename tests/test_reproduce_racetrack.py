@@ -28,7 +28,7 @@ def test_json_maps_each_algorithm_to_its_three_columns(capsys):
     assert table["paper"] == PAPER_TABLE_IV
     assert set(table["ppo"]) == {"0", "3", "8"}
     for cell in table["ppo"].values():
-        assert set(cell) == {"mean", "std", "episodes"} and cell["episodes"] == 4
+        assert set(cell) == {"mean", "std", "episodes", "ci95"} and cell["episodes"] == 4
     text = format_table(table)
     for algo, paper in PAPER_TABLE_IV.items():  # a row of numbers for every shipped agent
         shipped = (shipped_run(algo) / "model.pt").exists()

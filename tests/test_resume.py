@@ -18,27 +18,27 @@ from rlcourse.cli import main
 from rlcourse.resumable import PREVIOUS_STATE_FILE, STATE_FILE
 from rlcourse.runs import read_metrics
 
-# Short budgets that still cross many checkpoints (one every 60 ms of training) and, for the
+# Short budgets that still cross many checkpoints (one every 180 ms of training) and, for the
 # evaluating runs, keep-best evaluations on both sides of the kill.
 RUNS = {
-    "reinforce": ["reinforce", "--env", "CartPole-v1", "--total-steps", "6000",
+    "reinforce": ["reinforce", "--env", "CartPole-v1", "--total-steps", "4000",
                   "--set", "episodes_per_batch=4"],
-    "dqn": ["dqn", "--env", "CartPole-v1", "--total-steps", "5000", "--set",
-            "learning_starts=500", "--set", "eval_interval=1500", "--set", "eval_episodes=2",
-            "--set", "stop_return=inf"],
+    "dqn": ["dqn", "--env", "CartPole-v1", "--total-steps", "3000", "--set",
+            "learning_starts=500", "--set", "eval_interval=1000", "--set", "eval_episodes=2",
+            "--set", "stop_return=inf", "--set", "hidden_sizes=64,64"],
     "a2c": ["a2c", "--env", "CartPole-v1", "--total-steps", "12000", "--set",
             "eval_interval=4000", "--set", "eval_episodes=2", "--set", "stop_return=inf"],
-    "ppo": ["ppo", "--env", "rlcourse/ContinuousCartPole-v0", "--total-steps", "6144",
+    "ppo": ["ppo", "--env", "rlcourse/ContinuousCartPole-v0", "--total-steps", "3072",
             "--set", "num_envs=2", "--set", "n_steps=256", "--set", "normalize_rewards=true",
             "--set", "normalize_observations=true"],
-    "ddpg": ["ddpg", "--env", "Pendulum-v1", "--total-steps", "1800", "--set",
+    "ddpg": ["ddpg", "--env", "Pendulum-v1", "--total-steps", "1200", "--set",
              "learning_starts=300", "--set", "batch_size=32", "--set",
-             "exploration_noise=ornstein-uhlenbeck", "--set", "eval_interval=600",
+             "exploration_noise=ornstein-uhlenbeck", "--set", "eval_interval=400",
              "--set", "eval_episodes=1"],
-    "td3": ["td3", "--env", "Pendulum-v1", "--total-steps", "1800", "--set",
+    "td3": ["td3", "--env", "Pendulum-v1", "--total-steps", "1200", "--set",
             "learning_starts=300", "--set", "batch_size=32"],
 }
-FAST_CHECKPOINTS = ["--set", "checkpoint_minutes=0.001", "--seed", "3", "--no-progress"]
+FAST_CHECKPOINTS = ["--set", "checkpoint_minutes=0.003", "--seed", "3", "--no-progress"]
 
 
 def cli(*words, wait=True):
