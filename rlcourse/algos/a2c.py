@@ -45,7 +45,8 @@ from rlcourse.networks import ActorCritic
 from rlcourse.training import Callbacks, explained_variance
 
 __all__ = ["A2CConfig", "ACTION_SPACES", "DEFAULTS", "Rollout", "TrainResult", "a2c_loss",
-           "a2c_update", "act_fn_from_checkpoint", "actor_critic_from_checkpoint",
+           "a2c_rollout_loss", "a2c_update", "act_fn_from_checkpoint",
+           "actor_critic_from_checkpoint",
            "collect_rollout", "make_optimizer", "train"]
 
 
@@ -104,13 +105,15 @@ def a2c_loss(log_probs: torch.Tensor, advantages: torch.Tensor, values: torch.Te
                   "entropy": entropy_mean.item()}
 
 
-def a2c_update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout,
-               config: A2CConfig) -> dict[str, float]:
-    """One A2C update on a rollout: GAE, the loss of ``a2c_loss``, one clipped gradient step.
+def a2c_rollout_loss(model: ActorCritic, rollout: Rollout, config: A2CConfig,
+                     std_correction: int = 1
+                     ) -> tuple[torch.Tensor, dict[str, float], torch.Tensor, torch.Tensor]:
+    """``a2c_loss`` on a rollout: the values of every state, GAE, the returns
+    ``R_t = A_t + V(s_t)`` and (with ``normalize_advantage``) the advantages standardised
+    with ``std(correction=std_correction)`` (1: the sample std, 0: the population's).
 
     Returns:
-        ``policy_loss``, ``value_loss``, ``entropy``, ``explained_variance`` (of the values
-        against the returns) and ``grad_norm`` (before clipping; NaN without clipping).
+        the loss, its parts, and the values and returns ``(M,)`` of the valid transitions.
     """
     steps, envs = rollout.rewards.shape
     flat_obs = rollout.obs.reshape((steps + 1) * envs, -1)
@@ -126,20 +129,32 @@ def a2c_update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Ro
     flat_advantages = advantages.reshape(-1)[valid]
     if config.normalize_advantage and len(flat_advantages) > 1:
         flat_advantages = ((flat_advantages - flat_advantages.mean())
-                           / (flat_advantages.std() + 1e-8))
+                           / (flat_advantages.std(correction=std_correction) + 1e-8))
     actions = rollout.actions.reshape(steps * envs, *rollout.actions.shape[2:])
     log_probs = distribution.log_prob(actions)[valid]
     loss, metrics = a2c_loss(log_probs, flat_advantages, all_values[valid],
                              returns.reshape(-1)[valid], distribution.entropy()[valid],
                              config.vf_coef, config.ent_coef)
+    return loss, metrics, all_values[valid], returns.reshape(-1)[valid]
+
+
+def a2c_update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout,
+               config: A2CConfig) -> dict[str, float]:
+    """One A2C update on a rollout: the loss of ``a2c_rollout_loss`` (GAE, ``a2c_loss``), one
+    clipped gradient step.
+
+    Returns:
+        ``policy_loss``, ``value_loss``, ``entropy``, ``explained_variance`` (of the values
+        against the returns) and ``grad_norm`` (before clipping; NaN without clipping).
+    """
+    loss, metrics, values, returns = a2c_rollout_loss(model, rollout, config)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     grad_norm = float("nan")
     if config.max_grad_norm > 0:
         grad_norm = float(nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm))
     optimizer.step()
-    metrics["explained_variance"] = explained_variance(all_values.detach()[valid],
-                                                       returns.reshape(-1)[valid])
+    metrics["explained_variance"] = explained_variance(values.detach(), returns)
     metrics["grad_norm"] = grad_norm
     return metrics
 

@@ -26,6 +26,7 @@ from rlcourse.algos.a2c import (
     A2CConfig,
     Rollout,
     a2c_loss,
+    a2c_rollout_loss,
     a2c_update,
     make_optimizer,
 )
@@ -511,25 +512,8 @@ def _a2c_loss_of(model: ActorCritic, rollout: Rollout, config: A2CConfig,
                  correction: int = 1) -> tuple[torch.Tensor, dict[str, float]]:
     """The trainer's loss of ``rollout`` under ``model`` and its parts (``a2c_update``'s
     steps), the advantages standardised with ``std(correction=correction)``."""
-    steps, envs = rollout.rewards.shape
-    flat_obs = rollout.obs.reshape((steps + 1) * envs, -1)
-    distribution, all_values = model(flat_obs[: steps * envs])
-    with torch.no_grad():
-        last_values = model.value(flat_obs[steps * envs:])
-    values = torch.cat([all_values.detach(), last_values]).reshape(steps + 1, envs)
-    advantages = generalized_advantages(rollout.rewards, values, rollout.terminated,
-                                        rollout.truncated, config.gamma, config.gae_lambda,
-                                        rollout.valid)
-    returns = advantages + values[:-1]
-    valid = rollout.valid.reshape(-1)
-    flat_advantages = advantages.reshape(-1)[valid]
-    if config.normalize_advantage and len(flat_advantages) > 1:
-        flat_advantages = ((flat_advantages - flat_advantages.mean())
-                           / (flat_advantages.std(correction=correction) + 1e-8))
-    actions = rollout.actions.reshape(steps * envs, *rollout.actions.shape[2:])
-    return a2c_loss(distribution.log_prob(actions)[valid], flat_advantages, all_values[valid],
-                    returns.reshape(-1)[valid], distribution.entropy()[valid], config.vf_coef,
-                    config.ent_coef)
+    loss, parts, _, _ = a2c_rollout_loss(model, rollout, config, std_correction=correction)
+    return loss, parts
 
 
 def _population_std_update(model: ActorCritic, optimizer: torch.optim.Optimizer,
