@@ -422,7 +422,8 @@ def train(config: DDPGConfig, progress: bool | None = None, callbacks: Callbacks
 
             # 2. Learn: critic every time, actor and targets every policy_delay-th time
             # (during the critics' warm-up only their targets, and not the actor, move).
-            if stepper.steps >= max(config.learning_starts, config.batch_size):
+            # (a run resumed without its memory waits until it holds a minibatch again)
+            if stepper.steps >= config.learning_starts and len(replay) >= config.batch_size:
                 warming_up = stepper.steps < config.learning_starts + config.critic_warmup_steps
                 while steps_since_round >= config.train_freq:
                     steps_since_round -= config.train_freq

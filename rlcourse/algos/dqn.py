@@ -437,8 +437,8 @@ def train(config: DQNConfig, progress: bool | None = None, callbacks: Callbacks 
             steps_since_round += new_steps
             steps_since_sync += new_steps
 
-            # 2. Learn: gradient steps every train_freq environment steps after warm-up.
-            if stepper.steps >= config.learning_starts:
+            # 2. Learn every train_freq steps after warm-up and once the memory holds a minibatch.
+            if stepper.steps >= config.learning_starts and len(replay) >= config.batch_size:
                 if config.anneal_lr:
                     set_learning_rate(optimizer, annealed(config.learning_rate, stepper.steps,
                                                           config.total_steps))
