@@ -280,6 +280,21 @@ def reinforce_checkpoint(spec: PolicySpec, policy_state: dict[str, torch.Tensor]
     return make_checkpoint("reinforce", asdict(config), networks, selected_step)
 
 
+def build_networks(spec: PolicySpec, config: ReinforceConfig
+                   ) -> tuple[Policy, torch.optim.Optimizer, ValueNetwork | None,
+                              torch.optim.Optimizer | None]:
+    """The policy and its optimiser (Adam or plain SGD, step ``alpha``) and, with
+    ``config.baseline``, the baseline ``V_w`` and its optimiser (step ``alpha_w``)."""
+    policy = build_policy(spec)
+    make_optimizer = torch.optim.Adam if config.optimizer == "adam" else torch.optim.SGD
+    policy_optimizer = make_optimizer(policy.parameters(), lr=config.alpha)
+    value = value_optimizer = None
+    if config.baseline:
+        value = ValueNetwork(value_spec(spec, config))
+        value_optimizer = make_optimizer(value.parameters(), lr=config.alpha_w)
+    return policy, policy_optimizer, value, value_optimizer
+
+
 def greedy_evaluation(policy: Policy, config: ReinforceConfig, observation_space: gym.Space,
                       action_space: gym.Space) -> EvaluationResult:
     """``config.eval_episodes`` episodes of the most probable action, seeded from
@@ -314,13 +329,7 @@ def train(config: ReinforceConfig, progress: bool | None = None,
         observation_space, action_space = envs.single_observation_space, envs.single_action_space
         spec = policy_spec_for(observation_space, action_space, config.hidden_sizes,
                                config.activation, config.init_log_std)
-        policy = build_policy(spec)
-        make_optimizer = torch.optim.Adam if config.optimizer == "adam" else torch.optim.SGD
-        policy_optimizer = make_optimizer(policy.parameters(), lr=config.alpha)
-        value = value_optimizer = None
-        if config.baseline:
-            value = ValueNetwork(value_spec(spec, config))
-            value_optimizer = make_optimizer(value.parameters(), lr=config.alpha_w)
+        policy, policy_optimizer, value, value_optimizer = build_networks(spec, config)
         if config.init_from:
             policy.load_state_dict(initial_weights(config.init_from, "reinforce", "policy",
                                                    spec.to_dict()))

@@ -25,9 +25,9 @@ import torch
 
 from rlcourse.algos.reinforce import (
     ReinforceConfig,
+    build_networks,
     reinforce_iteration,
     reinforce_loss,
-    value_spec,
 )
 from rlcourse.envs.vector import make_vector_env
 from rlcourse.exercises.harness import (
@@ -57,7 +57,7 @@ from rlcourse.exercises.spec import (
     compare_tensors,
     tensor_to_plain,
 )
-from rlcourse.networks import ValueNetwork, build_policy, policy_spec_for
+from rlcourse.networks import policy_spec_for
 from rlcourse.returns import batched_discounted_returns, discounted_returns, stream_returns
 from rlcourse.seeding import seed_everything
 from rlcourse.threads import torch_threads
@@ -372,13 +372,7 @@ def _call_reinforce_iteration(fn: Callable[..., Any], inputs: dict) -> dict:
     try:
         spec = policy_spec_for(envs.single_observation_space, envs.single_action_space,
                                config.hidden_sizes, config.activation)
-        policy = build_policy(spec)
-        make_optimizer = torch.optim.Adam if config.optimizer == "adam" else torch.optim.SGD
-        policy_optimizer = make_optimizer(policy.parameters(), lr=config.alpha)
-        value = value_optimizer = None
-        if config.baseline:
-            value = ValueNetwork(value_spec(spec, config))
-            value_optimizer = make_optimizer(value.parameters(), lr=config.alpha_w)
+        policy, policy_optimizer, value, value_optimizer = build_networks(spec, config)
         iterations = []
         value_parameters = list(value.parameters()) if value is not None else []
         for _ in range(inputs["iterations"]):
