@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import statistics
 import tempfile
 import time
@@ -23,11 +22,10 @@ import nbformat
 from nbclient import NotebookClient
 
 from rlcourse.quick import QUICK_ENV_VAR
+from rlcourse.tools.audit_lectures import QUICK_LIMIT_S, stated_quick_seconds
 
 ROOT = Path(__file__).resolve().parents[1]
-LIMIT_S = 60.0
-STATED_QUICK = re.compile(r"RLCOURSE_QUICK=1[^.]*?(?:about|under|in) (?:a minute|(\d+) s)",
-                          re.DOTALL)
+LIMIT_S = float(QUICK_LIMIT_S)
 
 
 def quick_seconds(path: Path) -> float:
@@ -50,12 +48,9 @@ def quick_seconds(path: Path) -> float:
 
 
 def stated_quick(path: Path) -> str:
-    """What cell 0 says quick mode takes ("60 s", "a minute"), or "-"."""
-    source = nbformat.read(path, as_version=4).cells[0].source
-    match = STATED_QUICK.search(source)
-    if match is None:
-        return "-"
-    return f"{match.group(1)} s" if match.group(1) else "a minute"
+    """What cell 0 says quick mode takes ("13 s"), or "-"."""
+    stated = stated_quick_seconds(nbformat.read(path, as_version=4))
+    return "-" if stated is None else f"{stated:.0f} s"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -39,6 +39,13 @@ def test_lecture_states_the_run_time_it_printed(lecture: Path) -> None:
     assert audit.run_time_problems(nbformat.read(lecture, as_version=4)) == []
 
 
+@pytest.mark.parametrize("notebook", LECTURES + sorted((ROOT / "solutions").glob("*.ipynb")),
+                         ids=lambda p: f"{p.parent.name}-{p.stem}")
+def test_notebook_states_a_quick_mode_time_within_the_limit(notebook: Path) -> None:
+    # The time itself is measured by benchmarks/quick_mode.py (never in a timed test).
+    assert audit.quick_time_problems(nbformat.read(notebook, as_version=4)) == []
+
+
 @pytest.mark.parametrize("lecture", LECTURES, ids=lambda p: p.stem)
 def test_every_number_in_the_prose_is_printed_or_cited(lecture: Path) -> None:
     nb = nbformat.read(lecture, as_version=4)
@@ -126,6 +133,18 @@ def test_execution_order_and_run_time() -> None:
     assert "400 s" in audit.run_time_problems(slow)[0]
     assert "does not print" in audit.run_time_problems(_notebook([stated], ["done"]))[0]
     assert "states no" in audit.run_time_problems(_notebook(["x"], ["done"]))[0]
+
+
+def test_quick_mode_time() -> None:
+    stated = ("In quick mode (`RLCOURSE_QUICK=1`) every budget shrinks and the notebook runs in "
+              "about 13 s (the median of three runs).")
+    assert audit.stated_quick_seconds(_notebook([stated], [])) == 13
+    assert audit.quick_time_problems(_notebook([stated], [])) == []
+    slow = _notebook([stated.replace("13 s", "75 s")], [])
+    assert "over the limit of 60 s" in audit.quick_time_problems(slow)[0]
+    # a time in another sentence is not the quick-mode time
+    vague = _notebook(["In quick mode (`RLCOURSE_QUICK=1`) it is fast. It took about 9 s."], [])
+    assert "states no quick-mode time" in audit.quick_time_problems(vague)[0]
 
 
 def test_a_solution_line_in_a_lecture_is_found(tmp_path: Path) -> None:

@@ -56,8 +56,8 @@ TUNED: dict[str, Tuned] = {
               "160.15 +- 143.08 over the 100 test episodes, from the very same run (evaluations "
               "draw no training randomness). The shipped run took 6,171 s on one core while other "
               "jobs shared the machine. With TD3's equal steps seed 0 scored 126.36 (20-episode "
-              "selection; that run is not shipped). Over five seeds DDPG and TD3 cannot be told apart on this "
-              "lander (lesson 09)."),
+              "selection; that run is not shipped). Over five seeds DDPG and TD3 cannot be told "
+              "apart on this lander (lesson 09)."),
     "BipedalWalker-v3": Tuned(
         settings={**WALKER, "total_steps": 300_000, "actor_learning_rate": 1e-4},
         command="rlcourse train ddpg --env BipedalWalker-v3 --seed 1 --total-steps 300000 --set "

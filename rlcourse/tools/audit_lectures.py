@@ -2,11 +2,14 @@
 
     python -m rlcourse.tools.audit_lectures notebooks/*.ipynb
 
-Four checks, each also a test (tests/test_lecture_audit.py):
+Five checks, each also a test (tests/test_lecture_audit.py):
 
 * **one kernel, top to bottom**: the code cells' execution counts are 1, 2, 3, ... in order;
 * **a true run time**: the full-mode time that cell 0 states ("about 5 minutes") is within 20%
   of the time the last code cell prints ("this notebook ran in 287 s (full mode)");
+* **a quick mode that is quick**: cell 0 states the quick-mode time ("in quick mode
+  (`RLCOURSE_QUICK=1`) ... in about 13 s"), at most 60 s (solutions notebooks too; the time
+  itself is measured by ``benchmarks/quick_mode.py``, which prints it beside the stated one);
 * **every number from a cell**: each number in the markdown with three or more significant
   digits, each percentage and each "N times" (or "Nx") is printed by a code cell of the same
   notebook, up to the rounding it is written with, or is listed in the notebook's table of cited
@@ -33,6 +36,9 @@ PRINTED_TIME = re.compile(r"this notebook ran in (\d+(?:\.\d+)?) s \(full mode\)
 STATED_TIME = re.compile(
     r"full mode[^.]*?\babout (\d+(?:\.\d+)?|half an?|an?|one|two|three|four|five|ten) "
     r"(seconds?|s|minutes?|min)\b", re.IGNORECASE | re.DOTALL)
+QUICK_LIMIT_S = 60
+STATED_QUICK_TIME = re.compile(r"quick mode \(`RLCOURSE_QUICK=1`[^.]*?\babout (\d+) s\b",
+                               re.IGNORECASE | re.DOTALL)
 _WORD_NUMBERS = {"half a": 0.5, "half an": 0.5, "a": 1, "an": 1, "one": 1, "two": 2,
                  "three": 3, "four": 4, "five": 5, "ten": 10}
 
@@ -218,6 +224,24 @@ def stated_seconds(nb: nbformat.NotebookNode) -> float | None:
     return value * (60 if unit.startswith("min") else 1)
 
 
+def stated_quick_seconds(nb: nbformat.NotebookNode) -> float | None:
+    """The quick-mode run time that cell 0 states, in seconds, or None if it states none."""
+    match = STATED_QUICK_TIME.search(nb.cells[0].source)
+    return float(match.group(1)) if match else None
+
+
+def quick_time_problems(nb: nbformat.NotebookNode) -> list[str]:
+    """Why cell 0 does not state a quick-mode time within the course's limit (empty if it does)."""
+    stated = stated_quick_seconds(nb)
+    if stated is None:
+        return ["cell 0 states no quick-mode time (write 'in quick mode (`RLCOURSE_QUICK=1`) "
+                "... in about N s', N from benchmarks/quick_mode.py)"]
+    if stated > QUICK_LIMIT_S:
+        return [f"cell 0 states {stated:.0f} s in quick mode, over the limit of "
+                f"{QUICK_LIMIT_S} s"]
+    return []
+
+
 def printed_seconds(nb: nbformat.NotebookNode) -> float | None:
     """The full-mode run time that the last code cell printed, in seconds."""
     code = [cell for cell in nb.cells if cell.cell_type == "code"]
@@ -287,9 +311,10 @@ def shown_answers(nb: nbformat.NotebookNode, keys: dict[str, str]) -> list[str]:
 
 
 def audit(path: Path, solutions: Path | None = None) -> list[str]:
-    """Every problem the four checks find in one lecture, one line each."""
+    """Every problem the five checks find in one lecture, one line each."""
     nb = nbformat.read(path, as_version=4)
-    problems = execution_order_problems(nb) + run_time_problems(nb) + cited_figures_problems(nb)
+    problems = (execution_order_problems(nb) + run_time_problems(nb) + quick_time_problems(nb)
+                + cited_figures_problems(nb))
     problems += [f"unproduced number: {number}" for number in unproduced_numbers(nb)]
     if solutions is not None:
         keys: dict[str, str] = {}
