@@ -267,3 +267,10 @@ def test_the_stored_table_iv_has_the_paper_s_columns():
     assert all(cell["episodes"] == 100 for cell in stored["ppo"].values())
     assert stored["paper"]["ppo"] == {"0": 152.0, "3": 126.0, "8": 72.0}
     assert np.isfinite([cell["mean"] for cell in stored["ppo"].values()]).all()
+    # Issue 39: every cell carries the bootstrap interval of its mean, as --json writes it now.
+    for algo in ("ppo", "ddpg", "a3c"):
+        for vehicles, cell in stored[algo].items():
+            low, high = cell["ci95"]
+            assert low <= cell["mean"] <= high, (algo, vehicles)
+            if cell["std"] > 1e-6:
+                assert high - low > 2 * cell["std"] / np.sqrt(cell["episodes"]), (algo, vehicles)

@@ -84,7 +84,7 @@ def test_shipped_racetrack_agents_drive_the_empty_track_better_than_the_paper(al
     assert config["algo"] == algo and config["config"] == {**config["config"], **defaults}
     assert config["config"]["env_id"] == ENV_ID
     act = act_fn_from_checkpoint(load_checkpoint(run_dir / "model.pt"), ENV_ID)
-    # With no other vehicles the episode is the same for every seed (100 episodes: PPO 157.8,
+    # With no other vehicles the episode is the same for every seed (100 episodes: PPO 152.2,
     # DDPG 156.6, A3C 159.6; the paper's 152, 142 and 92).
     score = evaluate(act, ENV_ID, 2, 10_000, env_kwargs={"other_vehicles": 0})
     assert score.mean > PAPER_TABLE_IV[algo]["0"], score

@@ -42,24 +42,34 @@ TUNED: dict[str, Tuned] = {
         notes="The discrete lander's settings. Lesson 09's sweep ran the same command for seed 0 "
               "on another machine and got 238.80."),
     "rlcourse/LapRacetrack-v0": Tuned(
-        settings={"total_steps": 600_000, "num_envs": 4, "n_steps": 512,
-                  "batch_size": 256, "n_epochs": 10, "gamma": 0.9,
+        settings={"total_steps": 300_000, "num_envs": 4, "n_steps": 512,
+                  "batch_size": 256, "n_epochs": 10, "gamma": 0.95,
                   "gae_lambda": 0.95, "learning_rate": 5e-4, "anneal_lr": True,
-                  "ent_coef": 0.001, "hidden_sizes": [256, 256],
+                  "ent_coef": 0.01, "hidden_sizes": [256, 256],
                   "value_hidden_sizes": [256, 256], "init_log_std": -0.5,
-                  "eval_interval": 20_000, "eval_episodes": 10},
-        command="rlcourse train ppo --env rlcourse/LapRacetrack-v0 --seed 0 --total-steps 600000 "
-                "--set gamma=0.9 --set learning_rate=5e-4 --set anneal_lr=true --set n_steps=512 "
-                "--set batch_size=256 --set ent_coef=0.001 --out /tmp/runs/ppo-rt-b --no-progress",
-        result="157.8 / 126.5 / 76.2 with 0 / 3 / 8 other vehicles over 100 test episodes each, "
+                  "eval_interval": 20_000, "eval_episodes": 20},
+        command="rlcourse train ppo --env rlcourse/LapRacetrack-v0 --total-steps 300000 --set "
+                "learning_rate=5e-4 --set anneal_lr=true --set n_steps=512 --set batch_size=256 "
+                "--set eval_episodes=20 --no-progress --seed 0 --set gamma=0.95 --set "
+                "ent_coef=0.01 --out notebooks/agents/ppo-LapRacetrack-v0",
+        result="152.2 / 125.6 / 83.7 with 0 / 3 / 8 other vehicles over 100 test episodes each, "
                "seed 0 (the racetrack paper's PPO: 152 / 126 / 72)",
         agent="notebooks/agents/ppo-LapRacetrack-v0",
-        notes="The racetrack paper's environment, trained with 3 other vehicles as the paper did, "
-              "with its PPO settings (its config/params.yaml: gamma 0.9, a learning rate of 5e-4 "
-              "decayed, 2,048-step rollouts, batches of 256, 10 epochs, entropy 0.001, two layers "
-              "of 256, log-std -0.5); 4 environments in worker processes, while other trainings "
-              "shared the 2 cores. A first attempt with gamma 0.99 and 64-sample batches did worse "
-              "over 400k steps; that run was not kept, changed two settings at once and is one "
-              "seed. Beside the paper's PPO, the margin "
-              "with 3 vehicles is far inside the standard error of a 100-episode mean (about 4)."),
+        notes="The racetrack paper's environment, trained with 3 other vehicles as the paper did. "
+              "The settings are its PPO's (its config/params.yaml: gamma 0.9, a learning rate of "
+              "5e-4 decayed, 2,048-step rollouts, batches of 256, 10 epochs, entropy 0.001, two "
+              "layers of 256, log-std -0.5), 4 environments in worker processes, with two of "
+              "them changed, gamma 0.95 and entropy 0.01, and 300k steps; the shipped run took "
+              "807 s, with lighter work on the machine. It was chosen among six runs by 100 greedy "
+              "episodes with 3 and with 8 other vehicles seeded 1,100,000 + i (evaluation seeds, "
+              "apart from the test's): the paper's settings for 600k steps (the agent shipped "
+              "before) 121.93 and 72.92; gamma 0.95 with entropy 0.01, 300k steps, seeds 0 / 1 / "
+              "2: 129.06 and 82.88 / 111.31 and 57.88 / 110.51 and 66.36; the paper's settings "
+              "trained with 8 other vehicles, 300k steps: 122.12 and 83.39; gamma 0.99, stopped at"
+              " 140k steps (its 20-episode evaluations 78 to 90): 89.54 and 40.63. On the test "
+              "episodes the agent shipped before scored 157.8 / 126.5 / 76.2: the chosen run is "
+              "better with 8 vehicles, level with 3 (each inside the other's interval), and 5.6 "
+              "lower alone on the track, where one episode is all there is. With 3 vehicles "
+              "neither beats the paper's 126 by more than the test's own uncertainty (a standard "
+              "error of about 4)."),
 }
