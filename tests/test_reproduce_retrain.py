@@ -13,6 +13,7 @@ from rlcourse.reproduce.retrain import (
     RetrainError,
     earlier_stages,
     in_curriculum_order,
+    option_value,
     plan,
     retrain,
     with_out,
@@ -51,7 +52,8 @@ def test_dry_run_prints_the_recorded_commands_with_out_rewritten(capsys):
         run_dir = racetrack.shipped_run(algo)
         recorded = json.loads((run_dir / "config.json").read_text())["command"]
         assert shlex.join(with_out(shlex.split(recorded), run_dir)) in out.splitlines()
-        assert f"--out {run_dir} " in out
+        assert any(option_value(shlex.split(line), "--out") == str(run_dir)
+                   for line in out.splitlines() if line.startswith("rlcourse train"))
     assert "/tmp/runs/" not in out and "skipping" not in out
 
     assert main(["reproduce", "comparison-table-1", "--dry-run"]) == 0
