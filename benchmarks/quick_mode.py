@@ -25,7 +25,6 @@ from rlcourse.quick import QUICK_ENV_VAR
 from rlcourse.tools.audit_lectures import QUICK_LIMIT_S, stated_quick_seconds
 
 ROOT = Path(__file__).resolve().parents[1]
-LIMIT_S = float(QUICK_LIMIT_S)
 
 
 def quick_seconds(path: Path) -> float:
@@ -62,17 +61,17 @@ def main(argv: list[str] | None = None) -> int:
     paths = args.notebooks or sorted((ROOT / "notebooks").glob("*.ipynb")) + sorted(
         (ROOT / "solutions").glob("*.ipynb"))
     print(f"| notebook | median s ({args.repeats} runs) | range | stated "
-          f"| within {LIMIT_S:.0f} s |")
+          f"| within {QUICK_LIMIT_S:.0f} s |")
     print("|---|---|---|---|---|")
     over = 0
     for path in paths:
         times = [quick_seconds(path) for _ in range(args.repeats)]
         median = statistics.median(times)
-        over += median > LIMIT_S
+        over += median > QUICK_LIMIT_S
         name = f"{path.parent.name}/{path.name}"
         print(f"| {name} | {median:.0f} | {min(times):.0f}-{max(times):.0f} | "
-              f"{stated_quick(path)} | {'yes' if median <= LIMIT_S else 'NO'} |", flush=True)
-    print(f"\n{len(paths) - over} of {len(paths)} within {LIMIT_S:.0f} s")
+              f"{stated_quick(path)} | {'yes' if median <= QUICK_LIMIT_S else 'NO'} |", flush=True)
+    print(f"\n{len(paths) - over} of {len(paths)} within {QUICK_LIMIT_S:.0f} s")
     return 0
 
 

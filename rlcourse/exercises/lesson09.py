@@ -242,10 +242,8 @@ def _bootstrap_slips(scores: np.ndarray, b: int, c: float, seed: int
         (_summary_from(whole_runs, scores, _percentiles, c),
          "you resampled whole runs: this exercise keeps every run and redraws the episodes "
          "within each run"),
-        (_summary_from(within_runs, scores, _one_sided, c),
-         _ONE_SIDED_SLIP),
-        (_summary_from(within_runs, scores, _fractions, c),
-         _FRACTIONS_SLIP),
+        (_summary_from(within_runs, scores, _one_sided, c), _ONE_SIDED_SLIP),
+        (_summary_from(within_runs, scores, _fractions, c), _FRACTIONS_SLIP),
         (_summary_from(within_runs, scores, normal, c),
          "that is a normal-approximation interval (mean +- z std of the bootstrap values); "
          "the percentile interval takes the percentiles of the bootstrap values themselves"),
@@ -418,10 +416,8 @@ def _run_level_slips(tasks: list[np.ndarray], b: int, c: float, seed: int
          "you resampled the episodes within each run: the run-level interval keeps each run's "
          "mean score whole and redraws the runs, which is what another training seed would "
          "change"),
-        (_run_level_from(right, pooled, _one_sided, c),
-         _ONE_SIDED_SLIP),
-        (_run_level_from(right, pooled, _fractions, c),
-         _FRACTIONS_SLIP),
+        (_run_level_from(right, pooled, _one_sided, c), _ONE_SIDED_SLIP),
+        (_run_level_from(right, pooled, _fractions, c), _FRACTIONS_SLIP),
         (_run_level_from(right, pooled, _percentiles, c, estimate="bootstrap"),
          "your estimate is the average of the bootstrap values: the estimate is the statistic "
          "of the run scores themselves (the resamples give only the interval)"),
