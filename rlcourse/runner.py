@@ -128,8 +128,8 @@ def build_request_config(request: TrainRequest) -> tuple[Any, Any]:
 
 def train_run(request: TrainRequest) -> int:
     """Train as ``request`` says into its run directory; the exit code (0: the budget was
-    spent; 130: Ctrl-C stopped it early, the run directory is complete and resumable; 1: the
-    training failed, the best network so far is kept).
+    spent; 130: Ctrl-C (or SIGTERM) stopped it early, the run directory is complete and
+    resumable; 1: the training failed, the best network so far is kept).
 
     The run directory is written as the README describes (``config.json`` first, the best
     network and the evaluations as they come, the episodes every minute, the resumable state
@@ -249,9 +249,10 @@ def _train_into(run: Any, algorithm: Any, config: Any, algo: str, env_id: str,
           f"{result.wall_s:.1f} s; mean return of the last 100 episodes "
           f"{result.log.recent_mean():.2f}; wrote {out}")
     if result.stopped_early_at_step is not None:
-        print(f"rlcourse train: stopped by Ctrl-C at step {result.stopped_early_at_step} of "
-              f"{config.total_steps}; the run directory {out} is complete (continue it with "
-              f"rlcourse train --resume {out})", file=sys.stderr)
+        print(f"rlcourse train: stopped by Ctrl-C or SIGTERM at step "
+              f"{result.stopped_early_at_step} of {config.total_steps}; the run directory "
+              f"{out} is complete (continue it with rlcourse train --resume {out})",
+              file=sys.stderr)
         return 130  # the shell's code for Ctrl-C: the budget was not spent (a sweep stops too)
     return 0
 

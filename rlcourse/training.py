@@ -32,6 +32,7 @@ import copy
 import csv
 import io
 import math
+import os
 import signal
 import sys
 import time
@@ -179,36 +180,49 @@ class Callbacks:
 
 
 class StopOnInterrupt:
-    """While entered, the first Ctrl-C (SIGINT) sets ``requested`` instead of raising, so a
-    training stops at its next report with its run written whole; a second Ctrl-C interrupts
-    at once. A process that ignores SIGINT (a background job) keeps ignoring it, and outside
-    the main thread (where signals cannot be handled) it does nothing."""
+    """While entered, the first Ctrl-C (SIGINT) or SIGTERM (``kill PID``, a session or a
+    scheduler ending) sets ``requested`` instead of ending the process, so a training stops at
+    its next report with its run and resumable state written whole; a second one of the same
+    signal acts at once. A background job ignores SIGINT and keeps ignoring it (SIGTERM is how
+    to stop one), and outside the main thread (where signals cannot be handled) it does
+    nothing. A process forked meanwhile (A3C's workers) inherits the handlers but not the
+    request: there SIGTERM still ends the process, so its parent can stop it."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self) -> None:
         self.requested = False
-        self._previous: Any = None
-        self._installed = False
+        self._previous: dict[int, Any] = {}
+        self._owner = os.getpid()
 
     def _handle(self, signum: int, frame: Any) -> None:
+        if os.getpid() != self._owner:  # a forked worker: do what the signal did before
+            signal.signal(signum, self._previous.get(signum, signal.SIG_DFL))
+            os.kill(os.getpid(), signum)
+            return
         self.requested = True
-        print("rlcourse train: stopping at the next moment its state can be saved (Ctrl-C "
-              "again to interrupt)", file=sys.stderr)
-        signal.signal(signal.SIGINT, self._previous)
+        name = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
+        print(f"rlcourse train: {name}: stopping at the next moment its state can be saved "
+              f"({name} again to interrupt)", file=sys.stderr)
+        signal.signal(signum, self._previous[signum])
 
     def __enter__(self) -> StopOnInterrupt:
+        self._owner = os.getpid()
         try:
-            self._previous = signal.getsignal(signal.SIGINT)
-            if self._previous is not signal.SIG_IGN:
-                signal.signal(signal.SIGINT, self._handle)
-                self._installed = True
+            for signum in self.SIGNALS:
+                previous = signal.getsignal(signum)
+                if previous is not signal.SIG_IGN:
+                    signal.signal(signum, self._handle)
+                    self._previous[signum] = previous
         except ValueError:  # not the main thread
             pass
         return self
 
     def __exit__(self, *exc: Any) -> None:
-        if self._installed:
-            signal.signal(signal.SIGINT, self._previous)
-            self._installed = False
+        for signum, previous in self._previous.items():
+            if signal.getsignal(signum) == self._handle:
+                signal.signal(signum, previous)
+        self._previous = {}
 
 
 Closable = TypeVar("Closable")

@@ -236,23 +236,32 @@ def test_train_hands_the_episode_writer_to_the_trainer(tmp_path, monkeypatch):
     assert calls and calls == sorted(calls)  # the trainer's reports reach the episode writer
 
 
-def test_ctrl_c_stops_a_training_whose_run_directory_is_then_complete(tmp_path, capsys,
-                                                                      monkeypatch):
+def _signal_once_after(monkeypatch, signum: int, steps_before: int) -> list[int]:
+    """Make the training send itself ``signum`` once, at its first report past
+    ``steps_before`` steps; returns the list that records the step it was sent at."""
     import os
-    import signal
 
     from rlcourse.runs import RunDirectory
 
-    def episode_writer(self, every_s=60.0):
-        def press_ctrl_c_once(steps, log):
-            if steps > 5_000 and not pressed:
-                pressed.append(steps)
-                os.kill(os.getpid(), signal.SIGINT)
-            return False
-        return press_ctrl_c_once
+    sent: list[int] = []
 
-    pressed: list[int] = []
+    def episode_writer(self, every_s=60.0):
+        def send_once(steps, log):
+            if steps > steps_before and not sent:
+                sent.append(steps)
+                os.kill(os.getpid(), signum)
+            return False
+        return send_once
+
     monkeypatch.setattr(RunDirectory, "episode_writer", episode_writer)
+    return sent
+
+
+def test_ctrl_c_stops_a_training_whose_run_directory_is_then_complete(tmp_path, capsys,
+                                                                      monkeypatch):
+    import signal
+
+    pressed = _signal_once_after(monkeypatch, signal.SIGINT, 5_000)
     # A suite started in the background inherits SIGINT ignored; a terminal's Ctrl-C meets
     # Python's default handler, which is what a student has.
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -264,13 +273,60 @@ def test_ctrl_c_stops_a_training_whose_run_directory_is_then_complete(tmp_path, 
     finally:
         signal.signal(signal.SIGINT, previous)
     err = capsys.readouterr().err
-    assert code == 130 and "stopped by Ctrl-C at step" in err
+    assert code == 130 and "stopped by Ctrl-C or SIGTERM at step" in err
     config = json.loads((out / "config.json").read_text())
     assert pressed and config["stopped_early_at_step"] >= pressed[0]
     assert config["stopped_early_at_step"] < 100_000
     assert config["train_wall_s"] > 0
     assert (out / "curve.png").is_file() and (out / "metrics.csv").is_file()
     assert main(["evaluate", str(out), "--episodes", "2", "--json"]) == 0
+
+
+def test_sigterm_stops_a_background_training_with_its_state_saved(tmp_path, capsys, monkeypatch):
+    """`kill PID` (or a session that ends) stops a run started in the background, which ignores
+    SIGINT, as the first Ctrl-C does: the run directory whole and resumable."""
+    import signal
+
+    sent = _signal_once_after(monkeypatch, signal.SIGTERM, 3_000)
+    previous = (signal.signal(signal.SIGINT, signal.SIG_IGN),
+                signal.signal(signal.SIGTERM, signal.SIG_DFL))  # as a background job has them
+    out = tmp_path / "terminated"
+    try:
+        code = main(["train", "reinforce", "--env", "CartPole-v1", "--seed", "0",
+                     "--total-steps", "100000000", "--out", str(out), "--no-progress"])
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGINT, previous[0])
+        signal.signal(signal.SIGTERM, previous[1])
+    assert code == 130 and "SIGTERM: stopping at the next moment" in capsys.readouterr().err
+    assert sent and json.loads((out / "config.json").read_text())["stopped_early_at_step"] < 100_000
+    assert (out / "resume.pt").is_file()
+
+
+def test_a_process_forked_during_training_still_ends_on_sigterm():
+    import os
+    import signal
+
+    from rlcourse.training import StopOnInterrupt
+
+    previous = signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        with StopOnInterrupt() as interrupt:
+            ready, ready_w = os.pipe()
+            child = os.fork()
+            if child == 0:  # a worker: waits to be stopped by its parent
+                try:
+                    os.write(ready_w, b"x")  # past fork's own handling of signals
+                    signal.pause()
+                finally:
+                    os._exit(0)
+            os.read(ready, 1)
+            os.kill(child, signal.SIGTERM)
+            _, status = os.waitpid(child, 0)
+        assert os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGTERM
+        assert not interrupt.requested
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def test_every_trainer_takes_the_runtime_callbacks_and_every_common_setting():

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 import shlex
 from pathlib import Path
 
@@ -115,8 +116,14 @@ def test_every_shipped_agent_has_an_entry_or_is_a_later_stage():
     named = {entry.agent for _, _, entry in WITH_AGENT}
     agents = {f"notebooks/agents/{path.parent.name}"
               for path in (ROOT / "notebooks" / "agents").glob("*/config.json")}
-    # The pixel agent's second stage is the first stage's entry with --set overrides, named in
-    # that entry's notes.
-    assert agents - named == {"notebooks/agents/dqn-FlappyBirdPixels-v0"}
-    assert "notebooks/agents/dqn-FlappyBirdPixels-v0" in \
-        tuned("dqn")["rlcourse/FlappyBirdPixels-v0"].notes
+    # A curriculum's later stages (the pixel DQN's second, the racetrack PPO's second and third)
+    # are the first stage's entry with --set overrides, each named in that entry's notes.
+    later_stages = {
+        "notebooks/agents/dqn-FlappyBirdPixels-v0": ("dqn", "rlcourse/FlappyBirdPixels-v0"),
+        "notebooks/agents/ppo-LapRacetrack-v0": ("ppo", "rlcourse/LapRacetrack-v0"),
+        "notebooks/agents/ppo-LapRacetrack-v0-stage2": ("ppo", "rlcourse/LapRacetrack-v0"),
+    }
+    assert agents - named == set(later_stages)
+    for agent, (algo, env_id) in later_stages.items():
+        # named as itself, not only as the prefix of another stage's folder
+        assert re.search(re.escape(agent) + r"(?![\w-])", tuned(algo)[env_id].notes), agent

@@ -235,11 +235,14 @@ def test_the_shipped_agents_and_measurements_stay_under_40_mb():
         cwd=AGENTS_DIR, capture_output=True, text=True, check=False).stdout.split())
     sizes = {path: path.stat().st_size for path in AGENTS_DIR.rglob("*")
              if path.is_file() and str(path.relative_to(AGENTS_DIR)) not in ignored}
-    # Runs still training across sessions (training/: their resumable state, a few MB each)
-    # are not shipped agents; they have a budget of their own.
+    # Runs still training across sessions (training/: their resumable state) are not shipped
+    # agents; they have a budget of their own. A3C from pixels is most of it: the report's
+    # network (1.7M weights, 6.7 MB) three times in its resume.pt (the shared network, its
+    # RMSProp statistics, keep-best's copy of the kept network) and once in model.pt. Runs that
+    # have stopped keep their curves and kept network but no resumable state.
     training = {path: size for path, size in sizes.items()
                 if path.relative_to(AGENTS_DIR).parts[0] == "training"}
-    assert sum(training.values()) < 10_000_000, sorted(training)
+    assert sum(training.values()) < 30_000_000, sorted(training)
     sizes = {path: size for path, size in sizes.items() if path not in training}
     largest = sorted(sizes, key=sizes.get)[-3:]
     assert sum(sizes.values()) < 40_000_000, (

@@ -77,12 +77,18 @@ def test_shipped_racetrack_agents_drive_the_empty_track_better_than_the_paper(al
     from rlcourse.algos.registry import act_fn_from_checkpoint
     from rlcourse.checkpoints import load_checkpoint
     from rlcourse.evaluation import evaluate
+    from rlcourse.reproduce.retrain import earlier_stages
 
     defaults = importlib.import_module(f"rlcourse.algos.{algo}").DEFAULTS[ENV_ID]
     run_dir = shipped_run(algo)
-    config = json.loads((run_dir / "config.json").read_text())
-    assert config["algo"] == algo and config["config"] == {**config["config"], **defaults}
-    assert config["config"]["env_id"] == ENV_ID
+    # The plain `rlcourse train ALGO --env ENV_ID` repeats the agent's first stage (the agent
+    # itself where it has no earlier one); every stage trained on the racetrack.
+    stages = [*earlier_stages(run_dir), run_dir]
+    first = json.loads((stages[0] / "config.json").read_text())
+    assert first["config"] == {**first["config"], **defaults}
+    for stage in stages:
+        config = json.loads((stage / "config.json").read_text())
+        assert config["algo"] == algo and config["config"]["env_id"] == ENV_ID
     act = act_fn_from_checkpoint(load_checkpoint(run_dir / "model.pt"), ENV_ID)
     # With no other vehicles the episode is the same for every seed (100 episodes: PPO 152.2,
     # DDPG 156.6, A3C 159.6; the paper's 152, 142 and 92).

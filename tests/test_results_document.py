@@ -83,7 +83,20 @@ def test_readme_counts_table_1_as_the_stored_table_does():
     short = sum(v["status"] == "short" for v in verdicts)
     different = sum(v["status"] == "different input" for v in verdicts)
     assert f"{beaten} of the report's {len(verdicts)} cells are beaten" in readme
-    assert f"{close} of them" in readme
+    assert f"{close} (A3C" in readme
     assert all(v["task"] == "bipedal-walker-hardcore" for v in verdicts if v["status"] == "short")
     assert f"the {NUMBER_WORDS[short]} hardcore-walker cells are short" in readme
     assert different == 1 and "is not counted" in readme
+
+
+def test_readme_says_what_the_stored_table_iv_beats():
+    """The README's claim about the racetrack paper's Table IV is the stored table's: a cell is
+    beaten when its whole 95% interval lies above the paper's mean (lesson 08's rule)."""
+    table = json.loads((ROOT / "notebooks" / "agents" / "comparison-tables" /
+                        "racetrack-table-iv.json").read_text())
+    cells = [(table[algo][vehicles]["ci95"][0], mean)
+             for algo, row in table["paper"].items() for vehicles, mean in row.items()]
+    beaten = sum(low > mean for low, mean in cells)
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    claim = "all nine of the racetrack paper's Table IV are beaten"
+    assert (claim in readme) == (beaten == len(cells) == 9), (beaten, len(cells))

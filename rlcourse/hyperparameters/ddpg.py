@@ -114,6 +114,7 @@ TUNED: dict[str, Tuned] = {
               "its DDPG's two layers of 256 and minibatches of 64, with the discount its PPO used "
               "(0.9; lesson 08's PPO plateaued lower with 0.99) and Lillicrap et al.'s steps (1e-4 "
               "actor, 1e-3 critic). Trained on one core; the last evaluation, 151.7, was the best. "
-              "With a sixth of PPO's steps it scores best in traffic, but these are one seed each, "
-              "not a measured ranking."),
+              "With a seventh of the steps of PPO's three stages (700k) it scores as high in "
+              "traffic (141.9 and 105.0 against PPO's 137.5 and 101.9, each inside the other's "
+              "interval); these are one seed each, not a measured ranking."),
 }

@@ -117,16 +117,10 @@ def agent_dirs() -> list[Path]:
     """Every run directory the table reads, shipped or not, each after the run directories its
     training started from (a curriculum's earlier stages, e.g. the pixel DQN's first stage),
     which are not cells of the table: ``--train`` retrains these, earlier stages first."""
-    from rlcourse.reproduce.retrain import earlier_stages
+    from rlcourse.reproduce.retrain import with_earlier_stages
 
-    dirs: list[Path] = []
-    for algo, row in ENVIRONMENTS.items():
-        for task in row:
-            run_dir = shipped_run(algo, task)
-            for path in [*earlier_stages(run_dir), run_dir]:
-                if path.resolve() not in {d.resolve() for d in dirs}:
-                    dirs.append(path)
-    return dirs
+    return with_earlier_stages(shipped_run(algo, task)
+                               for algo, row in ENVIRONMENTS.items() for task in row)
 
 
 def load_agent(algo: str, task: str) -> Any:

@@ -31,8 +31,12 @@ def shipped_run(algo: str) -> Path:
 
 
 def agent_dirs() -> list[Path]:
-    """The run directories of every row, shipped or not (``--train`` retrains these)."""
-    return [shipped_run(algo) for algo in PAPER_TABLE_IV]
+    """The run directories of every row, shipped or not, each after the run directories its
+    training started from (a curriculum's earlier stages, which are not rows of the table):
+    ``--train`` retrains these, earlier stages first."""
+    from rlcourse.reproduce.retrain import with_earlier_stages
+
+    return with_earlier_stages(shipped_run(algo) for algo in PAPER_TABLE_IV)
 
 
 def table_iv(quick: bool = False, out_dir: Path | None = None,

@@ -306,6 +306,17 @@ def earlier_stages(run_dir: str | os.PathLike) -> list[Path]:
     return stages
 
 
+def with_earlier_stages(run_dirs: Iterable[str | os.PathLike]) -> list[Path]:
+    """``run_dirs`` in order, each after its ``earlier_stages`` (those not listed already), so
+    that a retraining that follows the list trains every curriculum's stages in order."""
+    listed: list[Path] = []
+    for run_dir in run_dirs:
+        for path in [*earlier_stages(run_dir), Path(run_dir)]:
+            if path.resolve() not in {known.resolve() for known in listed}:
+                listed.append(path)
+    return listed
+
+
 def prerequisites(jobs: Sequence[Retrain]) -> dict[Path, Path]:
     """For each job that starts from another job's run directory (a curriculum's later stage,
     ``--set init_from=DIR``), that directory, keyed by the job's own run directory; such a job
