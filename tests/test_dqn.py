@@ -401,9 +401,11 @@ def test_shipped_walker_is_the_defaults_run_and_scores(capsys, env_id, at_least)
     assert summary["mean"] >= at_least, summary
 
 
-# Every run directory (the sweeps and tables of lesson 09 are folders of another kind).
+# Every run directory with a network (the sweeps and tables of lesson 09 are folders of another
+# kind; a curriculum's stage shipped without its network is checked in test_hyperparameters).
 @pytest.mark.parametrize("name", sorted(p.name for p in AGENTS.iterdir()
-                                        if (p / "config.json").is_file()))
+                                        if (p / "config.json").is_file()
+                                        and (p / "model.pt").is_file()))
 def test_every_shipped_agent_makes_a_video(name, tmp_path, capsys):
     out = tmp_path / f"{name}.mp4"
     assert main(["video", str(AGENTS / name), "--out", str(out), "--max-steps", "30"]) == 0

@@ -124,6 +124,10 @@ def test_every_shipped_agent_has_an_entry_or_is_a_later_stage():
         "notebooks/agents/ppo-LapRacetrack-v0-stage2": ("ppo", "rlcourse/LapRacetrack-v0"),
     }
     assert agents - named == set(later_stages)
+    # Only the racetrack PPO's middle stage is shipped without its network (the 40 MB budget;
+    # its notes say so, and retraining the table makes it).
+    assert {agent for agent in agents if not (ROOT / agent / "model.pt").is_file()} == {
+        "notebooks/agents/ppo-LapRacetrack-v0-stage2"}
     for agent, (algo, env_id) in later_stages.items():
         # named as itself, not only as the prefix of another stage's folder
         assert re.search(re.escape(agent) + r"(?![\w-])", tuned(algo)[env_id].notes), agent
