@@ -310,9 +310,11 @@ def with_earlier_stages(run_dirs: Iterable[str | os.PathLike]) -> list[Path]:
     """``run_dirs`` in order, each after its ``earlier_stages`` (those not listed already), so
     that a retraining that follows the list trains every curriculum's stages in order."""
     listed: list[Path] = []
+    seen: set[Path] = set()
     for run_dir in run_dirs:
         for path in [*earlier_stages(run_dir), Path(run_dir)]:
-            if path.resolve() not in {known.resolve() for known in listed}:
+            if path.resolve() not in seen:
+                seen.add(path.resolve())
                 listed.append(path)
     return listed
 
