@@ -6,6 +6,7 @@
     rlcourse video DIR --out FILE.mp4
     rlcourse reproduce --list | ID [--quick] [--json] [--out DIR]
                        [--train [--dry-run] [--backend processes|ray] [--address ADDRESS]]
+    rlcourse reproduce comparison-table-1 --json --cells ALGO:TASK [...]
     rlcourse reproduce learning-curves --env ENV_ID --out DIR [--seeds 0 1 2 3 4]
                        [--algos ALGO[:key=value,...] ...] [--episodes N] [--slim] [--quick]
 """
@@ -162,11 +163,12 @@ def _reproduce(args: argparse.Namespace) -> int:
     except KeyError as error:
         raise UsageError(error.args[0]) from None
     options = {name: getattr(args, name) for name in ("env", "seeds", "algos", "episodes",
-                                                      "slim")
+                                                      "slim", "cells")
                if getattr(args, name) is not None and getattr(args, name) is not False}
     unknown = [name for name in options if name not in reproduction.options]
     if unknown:
-        raise UsageError(f"--{unknown[0]} applies to learning-curves, not {args.id}")
+        owner = "comparison-table-1" if unknown[0] == "cells" else "learning-curves"
+        raise UsageError(f"--{unknown[0]} applies to {owner}, not {args.id}")
     if "env" in reproduction.options:
         if args.train or args.dry_run or args.backend or args.address:
             raise UsageError(f"{args.id} trains its agents itself: --train, --dry-run, "
@@ -277,6 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--slim", action="store_true",
                            help="learning-curves: keep only config.json, metrics.csv (gzipped) "
                            "and model.pt of each run")
+    reproduce.add_argument("--cells", nargs="+", metavar="ALGO:TASK",
+                           help="comparison-table-1: test only these cells again (e.g. "
+                           "a3c:flappy-bird) and take the others from the stored table")
     reproduce.add_argument("--train", action="store_true",
                            help="first retrain the table's agents with the commands their run "
                            "directories recorded (a failed training keeps the shipped agent)")

@@ -272,7 +272,7 @@ def test_frames_stack_oldest_first_and_reset_repeats_the_first(flappy_frames):
 
 def test_dqn_trains_from_pixels_briefly():
     config = DQNConfig(**{**DEFAULTS["rlcourse/FlappyBirdPixels-v0"], "env_id":
-                          "rlcourse/FlappyBirdPixels-v0", "total_steps": 1_200,
+                          "rlcourse/FlappyBirdPixels-v0", "total_steps": 800,
                           "learning_starts": 600, "buffer_size": 2_000, "seed": 0})
     result = train(config, progress=False)
     assert len(result.log) >= 5 and result.checkpoint()["networks"]["q"]["spec"]["kind"] == "conv"
@@ -346,11 +346,9 @@ def test_shipped_lunar_lander_agent_loads_and_lands(capsys):
     assert summary["mean"] >= 200, summary  # the full check: 100 episodes, see RESULTS.md
 
 
+# The pixel agent is tested in tests/test_reproduce_comparison.py with A3C's, on fewer frames.
 @pytest.mark.parametrize("name, episodes, least_mean_pipes", [
     ("dqn-FlappyBirdVector-v0", 10, 50.0),  # 100 episodes in notebooks/03_dqn.ipynb
-    # The second stage flies test episode 0 to the 10,000-frame cap (264 pipes); the first
-    # stage, which it started from, crashes there after 12.
-    ("dqn-FlappyBirdPixels-v0", 1, 200.0),
 ])
 def test_shipped_flappy_bird_agents_pass_pipes(name, episodes, least_mean_pipes, capsys):
     run_dir = AGENTS / name

@@ -27,6 +27,12 @@ WITH_AGENT = [(algo, env_id, entry) for algo, env_id, entry in ENTRIES if entry.
 # evaluation of 500 and returns the same network sooner).
 ADDED_AFTER_THE_RUN = {("dqn", "CartPole-v1"): {"stop_return"}}
 
+# A curriculum's earlier stages shipped without their network, for the 40 MB budget (config.json,
+# logs and curve stay; the later stage's notes say so, and retraining the table makes them):
+# the pixel DQN's first stage and the racetrack PPO's middle one.
+SHIPPED_WITHOUT_NETWORK = {"notebooks/agents/dqn-FlappyBirdPixels-v0-stage1",
+                           "notebooks/agents/ppo-LapRacetrack-v0-stage2"}
+
 
 def _command_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rlcourse", add_help=False)
@@ -91,7 +97,8 @@ def test_entry_has_a_command_a_result_and_notes_for_its_algorithm(algo, env_id, 
                          ids=[f"{a}:{e}" for a, e, _ in WITH_AGENT])
 def test_agent_was_made_by_the_command_with_these_settings(algo, env_id, entry):
     run = ROOT / entry.agent
-    assert (run / "config.json").is_file() and (run / "model.pt").is_file(), entry.agent
+    assert (run / "config.json").is_file(), entry.agent
+    assert (run / "model.pt").is_file() != (entry.agent in SHIPPED_WITHOUT_NETWORK), entry.agent
     stored = json.loads((run / "config.json").read_text())
     assert stored["command"] == entry.command
     assert (stored["algo"], stored["env_id"]) == (algo, env_id)
@@ -124,10 +131,8 @@ def test_every_shipped_agent_has_an_entry_or_is_a_later_stage():
         "notebooks/agents/ppo-LapRacetrack-v0-stage2": ("ppo", "rlcourse/LapRacetrack-v0"),
     }
     assert agents - named == set(later_stages)
-    # Only the racetrack PPO's middle stage is shipped without its network (the 40 MB budget;
-    # its notes say so, and retraining the table makes it).
-    assert {agent for agent in agents if not (ROOT / agent / "model.pt").is_file()} == {
-        "notebooks/agents/ppo-LapRacetrack-v0-stage2"}
+    assert {agent for agent in agents
+            if not (ROOT / agent / "model.pt").is_file()} == SHIPPED_WITHOUT_NETWORK
     for agent, (algo, env_id) in later_stages.items():
         # named as itself, not only as the prefix of another stage's folder
         assert re.search(re.escape(agent) + r"(?![\w-])", tuned(algo)[env_id].notes), agent

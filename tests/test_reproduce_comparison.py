@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from rlcourse.cli import main
+from rlcourse.evaluation import evaluate
 from rlcourse.reproduce import REPRODUCTIONS, comparison, run_reproduction
 from rlcourse.reproduce.comparison import (
     ENVIRONMENTS,
@@ -16,9 +17,11 @@ from rlcourse.reproduce.comparison import (
     TASKS,
     cell_verdicts,
     format_table,
+    load_agent,
     shipped_run,
     table_1,
 )
+from rlcourse.seed_ranges import TEST_SEED
 
 SHIPPED = comparison.AGENTS_DIR
 CELL_KEYS = {"mean", "max", "std", "episodes", "env_id", "se", "ci95"}
@@ -50,7 +53,8 @@ def test_paper_constant_holds_the_reports_table_1():
 
 def test_environments_and_run_directories():
     assert ENVIRONMENTS["dqn"]["flappy-bird"] == "rlcourse/FlappyBirdPixels-v0"
-    assert ENVIRONMENTS["a3c"]["flappy-bird"] == "rlcourse/FlappyBirdVector-v0"
+    assert ENVIRONMENTS["a3c"]["flappy-bird"] == "rlcourse/FlappyBirdPixels-v0"
+    assert shipped_run("a3c", "flappy-bird") == SHIPPED / "a3c-FlappyBirdPixels-v0"
     assert ENVIRONMENTS["ddpg"]["lunar-lander"] == "LunarLanderContinuous-v3"
     assert ENVIRONMENTS["td3"] == ENVIRONMENTS["ddpg"]
     assert shipped_run("dqn", "flappy-bird") == SHIPPED / "dqn-FlappyBirdPixels-v0"
@@ -120,9 +124,28 @@ def test_full_mode_tests_100_seeded_episodes_and_counts_flappy_bird_pipes(agents
     assert table["dqn"]["lunar-lander"]["max"] == 99.0
 
 
-def test_flappy_bird_reports_its_pipes_under_the_key_the_table_reads():
-    from rlcourse.evaluation import evaluate
+@pytest.mark.parametrize("algo", ["dqn", "a3c"])
+def test_the_pixel_agents_fly_the_first_2000_frames_of_a_test_episode(algo):
+    """The pixel agents pass 52 (DQN) and 50 (A3C) pipes in the first 2,000 frames of test
+    episode 0 (about 43 frames a pipe; the whole episode, to the 10,000-frame cap, takes a
+    minute and a half from pixels). The pixel DQN's first stage crashed there after 12; a
+    policy that never flaps passes none."""
+    from rlcourse.hyperparameters import defaults
+    from rlcourse.runs import read_config
 
+    run_dir = shipped_run(algo, "flappy-bird")
+    config = read_config(run_dir)
+    assert (config["algo"], config["env_id"]) == (algo, "rlcourse/FlappyBirdPixels-v0")
+    if algo == "a3c":  # the DQN's is a second stage, from its first (tests/test_dqn.py)
+        assert config["config"] == {**config["config"],
+                                    **defaults(algo)["rlcourse/FlappyBirdPixels-v0"]}
+    act = load_agent(algo, "flappy-bird")
+    result = evaluate(act, "rlcourse/FlappyBirdPixels-v0", 1, TEST_SEED,
+                      env_kwargs={"max_episode_steps": 2_000}, info_key="score")
+    assert result.info[0] >= 45, result
+
+
+def test_flappy_bird_reports_its_pipes_under_the_key_the_table_reads():
     def never_flap(obs):
         return np.zeros(len(obs), dtype=np.int64)
 
@@ -154,7 +177,8 @@ def empty_table():
 def test_formatter_puts_ours_beside_the_paper_and_names_the_beaten_cells():
     table = empty_table()
     table["dqn"]["lunar-lander"] = {"mean": 260.15, "max": 303.7, "std": 48.46, "episodes": 100}
-    table["a3c"]["flappy-bird"] = {"mean": 150.0, "max": 220.0, "std": 30.0, "episodes": 100}
+    table["a3c"]["flappy-bird"] = {"mean": 150.0, "max": 220.0, "std": 30.0, "episodes": 100,
+                                   "env_id": "rlcourse/FlappyBirdVector-v0"}
     table["a3c"]["lunar-lander"] = {"mean": -30.0, "max": 20.0, "std": 10.0, "episodes": 100}
     table["td3"]["bipedal-walker"] = {"mean": 300.0, "max": 310.0, "std": 5.0, "episodes": 100}
     text = format_table(table)
@@ -192,12 +216,13 @@ def test_a_cell_counts_only_for_the_same_algorithm_on_the_same_input():
             table[algo][task] = {"mean": 1_000.0, "max": 1_000.0, "std": 1.0, "episodes": 100}
     verdicts = cell_verdicts(table)
     assert len(verdicts) == 11 and all(v["algo"] != "td3" for v in verdicts)
+    assert sum(v["beaten"] for v in verdicts) == 11
+    # an A3C agent tested on the game's features (the cell records its environment) does not
+    table["a3c"]["flappy-bird"]["env_id"] = "rlcourse/FlappyBirdVector-v0"
+    verdicts = cell_verdicts(table)
     assert sum(v["beaten"] for v in verdicts) == 10
     a3c_flappy = next(v for v in verdicts if (v["algo"], v["task"]) == ("a3c", "flappy-bird"))
     assert a3c_flappy["status"] == "different input" and not a3c_flappy["beaten"]
-    # an A3C agent tested from pixels (the cell records its environment) counts
-    table["a3c"]["flappy-bird"]["env_id"] = "rlcourse/FlappyBirdPixels-v0"
-    assert sum(v["beaten"] for v in cell_verdicts(table)) == 11
 
 
 def test_a_cell_beaten_by_less_than_one_standard_error_is_said_so():
@@ -236,7 +261,7 @@ def test_the_shipped_agents_and_measurements_stay_under_40_mb():
     sizes = {path: path.stat().st_size for path in AGENTS_DIR.rglob("*")
              if path.is_file() and str(path.relative_to(AGENTS_DIR)) not in ignored}
     # Runs still training across sessions (training/: their resumable state) are not shipped
-    # agents; they have a budget of their own. A3C from pixels is most of it: the report's
+    # agents; they have a budget of their own, room for a pixel agent's run: the report's
     # network (1.7M weights, 6.7 MB) three times in its resume.pt (the shared network, its
     # RMSProp statistics, keep-best's copy of the kept network) and once in model.pt. Runs that
     # have stopped keep their curves and kept network but no resumable state.
@@ -248,3 +273,98 @@ def test_the_shipped_agents_and_measurements_stay_under_40_mb():
     assert sum(sizes.values()) < 40_000_000, (
         f"notebooks/agents holds {sum(sizes.values()):,} bytes; the largest files: "
         + ", ".join(f"{path.relative_to(AGENTS_DIR)} ({sizes[path]:,})" for path in largest))
+
+
+def stored_table(episodes=100):
+    """A stored Table 1 with a cell everywhere, each as the stored tables keep it."""
+    table = empty_table()
+    for algo, row in ENVIRONMENTS.items():
+        for task, env_id in row.items():
+            table[algo][task] = {"mean": 1.0, "max": 2.0, "std": 0.5, "episodes": episodes,
+                                 "env_id": env_id}
+    return table
+
+
+def test_cells_tests_only_the_named_cells_and_takes_the_others_as_stored(agents_dir,
+                                                                        monkeypatch):
+    from rlcourse.evaluation import EvaluationResult
+
+    ship(agents_dir, "dqn-LunarLander-v3")
+    calls = []
+
+    def fake_evaluate(act, env_id, episodes, seed, env_kwargs=None, info_key=None):
+        calls.append((env_id, episodes, seed))
+        return EvaluationResult(250.0, 10.0, 240.0, 260.0, episodes, (250.0,) * episodes, ())
+
+    monkeypatch.setattr("rlcourse.evaluation.evaluate", fake_evaluate)
+    stored = stored_table()
+    del stored["a3c"]["lunar-lander"]["env_id"]  # stored before cells recorded it
+    stored["ddpg"]["bipedal-walker"] = None  # not trained when it was stored
+    table = table_1(cells=["dqn:lunar-lander"], stored=stored)
+    assert calls == [("LunarLander-v3", 100, 10_000)]
+    assert table["dqn"]["lunar-lander"]["mean"] == 250.0
+    assert table["ddpg"]["bipedal-walker"] is None
+    for algo, task in [("a3c", "flappy-bird"), ("a3c", "lunar-lander"), ("td3", "lunar-lander")]:
+        cell = table[algo][task]
+        assert set(cell) == CELL_KEYS and cell["mean"] == 1.0
+        assert cell["env_id"] == ENVIRONMENTS[algo][task]
+        assert cell["ci95"] == pytest.approx([1.0 - 1.96 * 0.5 / np.sqrt(99),
+                                              1.0 + 1.96 * 0.5 / np.sqrt(99)], rel=1e-3)
+    assert table["paper"] == empty_table()["paper"]
+
+
+def test_cells_refuses_stored_cells_it_cannot_take(agents_dir):
+    with pytest.raises(ValueError, match=r"no cell 'a3c:flappy' in Table 1; cells are "
+                                         r"ALGO:TASK, one of: dqn:flappy-bird, "):
+        table_1(cells=["a3c:flappy"], stored=stored_table())
+    with pytest.raises(ValueError, match="no cell 'ddpg:flappy-bird'"):  # DDPG has no such cell
+        table_1(cells=["ddpg:flappy-bird"], stored=stored_table())
+    stored = stored_table()
+    stored["a3c"]["flappy-bird"]["env_id"] = "rlcourse/FlappyBirdVector-v0"
+    with pytest.raises(ValueError, match=r"a3c:flappy-bird was tested on "
+                                         r"rlcourse/FlappyBirdVector-v0, but the table now "
+                                         r"tests rlcourse/FlappyBirdPixels-v0; name it"):
+        table_1(cells=["dqn:lunar-lander"], stored=stored)
+    with pytest.raises(ValueError, match=r"dqn:flappy-bird is over 100 episodes, this table "
+                                         r"over 5"):
+        table_1(quick=True, cells=["dqn:lunar-lander"], stored=stored_table())
+    stored = stored_table()
+    del stored["td3"]
+    with pytest.raises(ValueError, match="the stored Table 1 has no cell td3:lunar-lander"):
+        table_1(cells=["dqn:lunar-lander"], stored=stored)
+
+
+def test_cli_cells_errors_are_one_line(capsys):
+    assert main(["reproduce", "comparison-table-1", "--cells", "a3c:flappy"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("rlcourse reproduce: error: no cell 'a3c:flappy'") and \
+        err.count("\n") == 1
+    assert main(["reproduce", "racetrack-table-iv", "--cells", "a3c:flappy-bird"]) == 2
+    assert "--cells applies to comparison-table-1, not racetrack-table-iv" in \
+        capsys.readouterr().err
+
+
+def test_the_stored_table_was_tested_on_the_environments_the_table_names():
+    from rlcourse.reproduce import stored_results
+
+    stored = stored_results("comparison-table-1")
+    for algo, row in ENVIRONMENTS.items():
+        for task, env_id in row.items():
+            cell = stored[algo][task]
+            assert cell is not None and cell["episodes"] == 100, (algo, task)
+            assert cell.get("env_id", env_id) == env_id, (algo, task)
+    # the cell made on the report's input since the table moved A3C to pixels records it
+    assert stored["a3c"]["flappy-bird"]["env_id"] == "rlcourse/FlappyBirdPixels-v0"
+
+
+def test_cells_with_the_stored_table_emptied_by_a_redirect_is_one_line(tmp_path, monkeypatch,
+                                                                       capsys):
+    import rlcourse.reproduce as reproduce
+
+    monkeypatch.setattr(reproduce, "STORED_RESULTS_DIR", tmp_path)
+    (tmp_path / "comparison-table-1.json").write_text("")  # `... --json > that file`
+    assert main(["reproduce", "comparison-table-1", "--json", "--cells",
+                 "dqn:lunar-lander"]) == 1
+    err = capsys.readouterr().err
+    assert "comparison-table-1.json are empty; a shell redirect" in err and \
+        err.count("\n") == 1

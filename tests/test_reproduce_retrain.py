@@ -59,9 +59,14 @@ def test_dry_run_prints_the_recorded_commands_with_out_rewritten(capsys):
     assert main(["reproduce", "comparison-table-1", "--dry-run"]) == 0
     lines = capsys.readouterr().out.splitlines()
     for run_dir in comparison.agent_dirs():  # Table 1's agents not trained yet say so
-        if not (run_dir / "model.pt").exists():
+        if not (run_dir / "config.json").exists():
             assert any(line.startswith(f"# skipping {run_dir.name}: not shipped")
                        for line in lines)
+    # a curriculum's stage shipped without its network is retrained like any other
+    stage1 = comparison.shipped_run("dqn", "flappy-bird").with_name(
+        "dqn-FlappyBirdPixels-v0-stage1")
+    assert not (stage1 / "model.pt").exists()
+    assert any(line.endswith(f"--out {stage1}") for line in lines)
     a3c = next(line for line in lines if line.startswith("rlcourse train a3c --env LunarLander"))
     assert f"--out {comparison.shipped_run('a3c', 'lunar-lander')} " in a3c
     dqn = next(line for line in lines if line.startswith("rlcourse train dqn --env LunarLander"))

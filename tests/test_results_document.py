@@ -42,6 +42,19 @@ def test_results_md_carries_every_run_sweep_and_table():
         assert heading in text
 
 
+def test_results_md_gives_every_resume_of_a_shipped_run():
+    """A run trained across sittings is shipped with its command and each resume (the A3C
+    from pixels resumed twice)."""
+    text = (ROOT / "RESULTS.md").read_text()
+    resumed = 0
+    for config_path in sorted((ROOT / "notebooks" / "agents").glob("*/config.json")):
+        for resume in json.loads(config_path.read_text()).get("resumes", []):
+            resumed += 1
+            assert (f"rlcourse train --resume DIR  # at step {resume['at_step']:,}, "
+                    f"{resume['utc']}") in text, config_path
+    assert resumed >= 2
+
+
 def test_hand_written_prose_of_the_tool_has_no_numbers():
     """Numbers on the page come from files; the tool's own sentences name things only
     (lessons, tables, figures, algorithms and commands may carry digits)."""
@@ -86,7 +99,12 @@ def test_readme_counts_table_1_as_the_stored_table_does():
     assert f"{close} (A3C" in readme
     assert all(v["task"] == "bipedal-walker-hardcore" for v in verdicts if v["status"] == "short")
     assert f"the {NUMBER_WORDS[short]} hardcore-walker cells are short" in readme
-    assert different == 1 and "is not counted" in readme
+    # each short cell as measured, in the table's order, beside the report's mean
+    shortfalls = [v for v in verdicts if v["status"] == "short"]
+    assert (", ".join(f"{v['algo'].upper()} {v['mean']:.2f}" for v in shortfalls)
+            + " against " + ", ".join(f"{v['paper_mean']:.2f}" for v in shortfalls)) in readme
+    # every cell of ours is on the report's input now (A3C plays Flappy Bird from pixels)
+    assert different == 0 and "not counted" not in readme
 
 
 def test_readme_says_what_the_stored_table_iv_beats():

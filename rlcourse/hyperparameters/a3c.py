@@ -124,8 +124,9 @@ TUNED: dict[str, Tuned] = {
                 "value_hidden_sizes=128,128 --set eval_interval=100000 --set eval_episodes=10 "
                 "--out runs/flappy12m --no-progress",
         result="169.03 +- 93.92 pipes passed (min 4, max 264, the 10,000-frame cap) over 100 "
-               "greedy test episodes (evaluation seed 10000), seed 0, 4 workers on 2 cores, above "
-               "the DQN/A3C/DDPG comparison report's A3C (109.78)",
+               "greedy test episodes (evaluation seed 10000), seed 0, 4 workers on 2 cores; the "
+               "DQN/A3C/DDPG comparison report's A3C (109.78) played from pixels, so Table 1's "
+               "cell is the pixel agent's",
         agent="notebooks/agents/a3c-FlappyBirdVector-v0",
         notes="Flappy Bird from the game's 12 features. One worker (entropy 0.01) collapsed to "
               "never flapping, and two (entropy 0.03) to flapping half the time, both within "
@@ -133,6 +134,34 @@ TUNED: dict[str, Tuned] = {
               "evaluations (10 episodes every 100k, returns) rose until about 8M steps; the "
               "network kept is step 8.3M's (940). A 9M-step schedule stopped at 7.24M tested "
               "47.93, a 6M-step run 27.22."),
+    "rlcourse/FlappyBirdPixels-v0": Tuned(
+        settings={"total_steps": 10_000_000, "workers": 4, "t_max": 32,
+                  "learning_rate": 1e-4, "anneal_lr": True, "gamma": 0.99,
+                  "vf_coef": 0.5, "ent_coef": 0.01, "eval_interval": 250_000,
+                  "eval_episodes": 5},
+        command="rlcourse train a3c --env rlcourse/FlappyBirdPixels-v0 --workers 4 --seed 0 "
+                "--total-steps 10000000 --set t_max=32 --set learning_rate=1e-4 --set "
+                "anneal_lr=true --set gamma=0.99 --set vf_coef=0.5 --set ent_coef=0.01 --set "
+                "eval_interval=250000 --set eval_episodes=5 --out "
+                "notebooks/agents/a3c-FlappyBirdPixels-v0 --no-progress",
+        result="148.18 +- 92.32 pipes passed (max 264, the 10,000-frame cap) over 100 greedy "
+               "test episodes (evaluation seed 10000), 95% interval [129.99, 166.37], seed 0, 4 "
+               "workers on 2 cores, above the DQN/A3C/DDPG comparison report's A3C (109.78) on "
+               "the report's input",
+        agent="notebooks/agents/a3c-FlappyBirdPixels-v0",
+        notes="The DQN/A3C/DDPG comparison report's A3C on its own input, 4 stacked 84 x 84 "
+              "frames: its network (three conv layers and 512 units, the DQN trunk, one head "
+              "for the policy and one for the value), and its settings where it gives them (4 "
+              "workers, a step of 1e-4, gamma 0.99, 32-step rollouts, value loss weight 0.5); "
+              "shared RMSProp and entropy 0.01 as in Mnih et al., the step annealed to 0 over "
+              "10M steps. It learned fast: greedy evaluations (5 episodes, returns) of 7.2, "
+              "58.8, 494.0 and 716.6 at 250k, 500k, 750k and 1M steps, then 968.3 at 1.07M, "
+              "where it was stopped (SIGTERM) after 5,745 s of training across three sittings "
+              "(`rlcourse train --resume`, each resume in its config.json); that network is the "
+              "one kept. About 220 steps/s with 4 worker processes on 2 cores. It trained in "
+              "notebooks/agents/training/ and was moved here with its resumable state removed, "
+              "so its command names this folder; the plain command runs the whole 10M-step "
+              "budget."),
     "rlcourse/LapRacetrack-v0": Tuned(
         settings={"total_steps": 400_000, "workers": 1, "t_max": 32,
                   "gamma": 0.9, "gae_lambda": 0.95, "learning_rate": 5e-4,

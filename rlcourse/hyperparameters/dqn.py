@@ -100,7 +100,9 @@ TUNED: dict[str, Tuned] = {
               "(stopped at 66k steps) the second stage's evaluations peaked higher, at 40k (892 "
               "against 720), but that run did not finish. The agent learned from 400k frames in "
               "all; the report trained for about 9,000 episodes. Its 100 test episodes take 51 "
-              "minutes on one core."),
+              "minutes on one core. This first stage's network is not shipped (the 40 MB budget "
+              "of notebooks/agents/; its config.json, logs and curve are); `rlcourse reproduce "
+              "comparison-table-1 --train` retrains both stages in order."),
     "rlcourse/BipedalWalkerDiscrete-v0": Tuned(
         settings=DISCRETE_WALKER,
         command="rlcourse train dqn --env rlcourse/BipedalWalkerDiscrete-v0 --seed 0 --total-steps "

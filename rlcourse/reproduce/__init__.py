@@ -78,7 +78,8 @@ REPRODUCTIONS: dict[str, Reproduction] = {
         Reproduction("comparison-table-1",
                      "DQN/A3C/DDPG comparison report Table 1: max / mean / std over 100 test "
                      "episodes",
-                     "rlcourse.reproduce.comparison", "table_1", "format_table", "agent_dirs"),
+                     "rlcourse.reproduce.comparison", "table_1", "format_table", "agent_dirs",
+                     options=("cells",)),
         Reproduction("learning-curves",
                      "Every algorithm on one environment with the same seeds: learning curves "
                      "and 100-episode tests (--env, --seeds, --algos, --out)",
@@ -103,13 +104,18 @@ that a lesson can show them without testing every agent again."""
 
 def stored_results(reproduction_id: str) -> dict[str, Any]:
     """The results of ``reproduction_id`` stored in ``STORED_RESULTS_DIR / "ID.json"``; a
-    clear error where none are stored."""
+    clear error where none are stored or the file is empty."""
     path = STORED_RESULTS_DIR / f"{get_reproduction(reproduction_id).id}.json"
     if not path.exists():
         stored = sorted(p.stem for p in STORED_RESULTS_DIR.glob("*.json"))
         raise FileNotFoundError(f"no stored results for {reproduction_id!r} ({path}); stored: "
                                 f"{', '.join(stored) or 'none'}")
-    return json.loads(path.read_text())
+    text = path.read_text()
+    if not text.strip():
+        raise ValueError(f"the stored results {path} are empty; a shell redirect into the file a "
+                         "command reads empties it before the command starts: write to another "
+                         "file, then move it there")
+    return json.loads(text)
 
 
 def run_reproduction(reproduction_id: str, quick: bool = False,

@@ -27,6 +27,7 @@ Bird, whose actions are discrete) has no key at all, as in the report.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -48,8 +49,9 @@ ENVIRONMENTS: dict[str, dict[str, str]] = {
             "lunar-lander": "LunarLander-v3",
             "bipedal-walker": "rlcourse/BipedalWalkerDiscrete-v0",
             "bipedal-walker-hardcore": "rlcourse/BipedalWalkerHardcoreDiscrete-v0"},
-    # A3C plays Flappy Bird from the game's 12 features.
-    "a3c": {"flappy-bird": "rlcourse/FlappyBirdVector-v0",
+    # A3C too: the report's input and its conv network (lesson 06 also ships an A3C agent on
+    # the game's 12 features, which is not a cell of this table).
+    "a3c": {"flappy-bird": "rlcourse/FlappyBirdPixels-v0",
             "lunar-lander": "LunarLander-v3",
             "bipedal-walker": "rlcourse/BipedalWalkerDiscrete-v0",
             "bipedal-walker-hardcore": "rlcourse/BipedalWalkerHardcoreDiscrete-v0"},
@@ -146,9 +148,34 @@ def load_agent(algo: str, task: str) -> Any:
     return act_fn_from_checkpoint(checkpoint, env_id)
 
 
+def parse_cells(cells: Sequence[str]) -> list[tuple[str, str]]:
+    """``["a3c:flappy-bird", ...]`` as ``[("a3c", "flappy-bird"), ...]``; a ValueError naming
+    the bad entry and the cells there are (``ALGO:TASK`` for every algorithm and task of
+    ``ENVIRONMENTS``)."""
+    every = [f"{algo}:{task}" for algo, row in ENVIRONMENTS.items() for task in row]
+    parsed = []
+    for entry in cells:
+        algo, _, task = entry.partition(":")
+        if task not in ENVIRONMENTS.get(algo, {}):
+            raise ValueError(f"no cell {entry!r} in Table 1; cells are ALGO:TASK, one of: "
+                             f"{', '.join(every)}")
+        parsed.append((algo, task))
+    return parsed
+
+
 def table_1(quick: bool = False, out_dir: Path | None = None,
-            episodes: int | None = None) -> dict[str, Any]:
+            episodes: int | None = None, cells: Sequence[str] | None = None,
+            stored: dict[str, Any] | None = None) -> dict[str, Any]:
     """Test every shipped agent of the table and put its cell beside the report's.
+
+    With ``cells`` (``["a3c:flappy-bird", ...]``, see ``parse_cells``) only those cells are
+    tested again; every other cell is taken as it is from ``stored`` (default: the table
+    stored in ``notebooks/agents/comparison-tables/comparison-table-1.json``), which gives
+    the same numbers as testing it again, since a test is seeded and the agents did not
+    change: a shipped agent that changed must be named. A stored cell that records another
+    environment than ``ENVIRONMENTS`` names now is refused (a ValueError: name it in
+    ``cells``); one stored before cells recorded their environment is taken as tested on
+    the one ``ENVIRONMENTS`` names.
 
     Returns:
         ``{algo: {task: {"mean", "max", "std", "episodes", "env_id", "se", "ci95"} or None,
@@ -164,10 +191,18 @@ def table_1(quick: bool = False, out_dir: Path | None = None,
     from rlcourse.evaluation import evaluate
 
     episodes = episodes or (5 if quick else 100)
+    retest = None if cells is None else set(parse_cells(cells))
+    if retest is not None and stored is None:
+        from rlcourse.reproduce import stored_results
+
+        stored = stored_results("comparison-table-1")
     table: dict[str, Any] = {}
     for algo, row in ENVIRONMENTS.items():
         table[algo] = {}
         for task, env_id in row.items():
+            if retest is not None and (algo, task) not in retest:
+                table[algo][task] = _stored_cell(stored or {}, algo, task, episodes)
+                continue
             act = load_agent(algo, task)
             if act is None:
                 table[algo][task] = None
@@ -192,6 +227,27 @@ def table_1(quick: bool = False, out_dir: Path | None = None,
     if out_dir is not None:
         (Path(out_dir) / "table_1.md").write_text(format_table(table))
     return table
+
+
+def _stored_cell(stored: dict[str, Any], algo: str, task: str,
+                 episodes: int) -> dict[str, Any] | None:
+    """The cell ``algo``/``task`` of a stored Table 1, with its environment and interval;
+    a ValueError where it was tested on another environment or over another number of
+    episodes than this table's."""
+    if task not in (stored.get(algo) or {}):
+        raise ValueError(f"the stored Table 1 has no cell {algo}:{task}; name it in --cells "
+                         "to test it")
+    cell = stored[algo][task]
+    if cell is None:
+        return None
+    env_id = ENVIRONMENTS[algo][task]
+    if cell.get("env_id", env_id) != env_id:
+        raise ValueError(f"the stored cell {algo}:{task} was tested on {cell['env_id']}, but "
+                         f"the table now tests {env_id}; name it in --cells to test it again")
+    if cell["episodes"] != episodes:
+        raise ValueError(f"the stored cell {algo}:{task} is over {cell['episodes']} episodes, "
+                         f"this table over {episodes}; name it in --cells to test it again")
+    return {**cell, "env_id": env_id, **cell_interval(cell)}
 
 
 def cell_interval(cell: dict[str, Any]) -> dict[str, Any]:

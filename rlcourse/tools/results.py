@@ -92,12 +92,13 @@ in half precision only where no test episode changes.
 TABLE_1_TEXT = """\
 The DQN/A3C/DDPG comparison report's Table 1, with every cell's agent
 tested again (`rlcourse reproduce comparison-table-1 --json`, stored in
-`notebooks/agents/comparison-tables/comparison-table-1.json`, which lesson 09 reads). DQN plays
-Flappy Bird from pixels as the report did, A3C from the game's features; DDPG and TD3 play the
-continuous lander and the walkers' own torques, DQN and A3C the report's discrete walkers. TD3
-is not in the report: its row is ours alone, and no TD3 cell counts as a beaten DDPG cell. A
-cell counts as beaten only for the same algorithm on the same input as the report, so A3C's
-Flappy Bird cell, played from the game's features, is shown but not counted. A cell tested on
+`notebooks/agents/comparison-tables/comparison-table-1.json`, which lesson 09 reads;
+`--cells ALGO:TASK ...` tests only the named cells again and keeps the others as stored). DQN
+and A3C play Flappy Bird from pixels as the report did (lesson 06's A3C on the game's
+features is not a cell of the table); DDPG and TD3 play the continuous lander and the walkers'
+own torques, DQN and A3C the report's discrete walkers. TD3 is not in the report: its row is
+ours alone, and no TD3 cell counts as a beaten DDPG cell. A cell counts as beaten only for the
+same algorithm on the same input as the report. A cell tested on
 another machine than the one that trained its agent can differ a little from that agent's own
 test above: the same network acts differently in a few borderline states on a CPU that rounds
 differently. `rlcourse reproduce comparison-table-1 --train` retrains every agent of the table
@@ -200,6 +201,13 @@ def _run_record(root: Path, agent: str) -> dict[str, Any]:
 
 
 # --- formatting -------------------------------------------------------------------------------
+
+
+def resume_lines(record: dict[str, Any]) -> list[str]:
+    """The ``rlcourse train --resume`` of each time a run continued (its ``config.json``'s
+    ``resumes``), as comments naming the step and the time: a run trained across sittings."""
+    return [f"rlcourse train --resume DIR  # at step {resume['at_step']:,}, {resume['utc']}"
+            for resume in record.get("resumes", [])]
 
 
 def _number(value: float, digits: int = 2) -> str:
@@ -346,7 +354,8 @@ def lesson_section(root: Path, notebook: str, title: str, algos: tuple[str, ...]
         for env_id, entry in entries.items():
             lines += [f"#### {NAMES[algo]} on `{env_id}`", ""]
             if entry.agent is not None:
-                lines += [f"`{entry.agent}` was made by", "", "```", entry.command, "```", ""]
+                lines += [f"`{entry.agent}` was made by", "", "```", entry.command,
+                          *resume_lines(_run_record(root, entry.agent)), "```", ""]
             else:
                 lines += ["No run is shipped; the settings are used by", "", "```",
                           entry.command, "```", ""]
