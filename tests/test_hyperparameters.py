@@ -28,9 +28,10 @@ WITH_AGENT = [(algo, env_id, entry) for algo, env_id, entry in ENTRIES if entry.
 ADDED_AFTER_THE_RUN = {("dqn", "CartPole-v1"): {"stop_return"}}
 
 # A curriculum's earlier stages shipped without their network, for the 40 MB budget (config.json,
-# logs and curve stay; the later stage's notes say so, and retraining the table makes them):
-# the pixel DQN's first stage and the racetrack PPO's middle one.
+# logs and curve stay; the entry's notes say so, and retraining the table makes them): the
+# pixel DQN's first stage and the racetrack PPO's first two.
 SHIPPED_WITHOUT_NETWORK = {"notebooks/agents/dqn-FlappyBirdPixels-v0-stage1",
+                           "notebooks/agents/ppo-LapRacetrack-v0-stage1",
                            "notebooks/agents/ppo-LapRacetrack-v0-stage2"}
 
 

@@ -249,8 +249,9 @@ def test_a_cell_beaten_by_less_than_one_standard_error_is_said_so():
 
 
 def test_the_shipped_agents_and_measurements_stay_under_40_mb():
-    """Issue 14's limit on notebooks/agents/, every file git keeps counted (decimal megabytes;
-    a run in progress keeps its replay memory beside it, which git ignores)."""
+    """Issue 14's limit, which issue 39 restates for all of notebooks/agents/: every file git
+    keeps counted, runs training across sessions in training/ included (decimal megabytes; a
+    run in progress keeps its replay memory beside it, which git ignores)."""
     import subprocess
 
     from rlcourse.reproduce import AGENTS_DIR
@@ -260,18 +261,16 @@ def test_the_shipped_agents_and_measurements_stay_under_40_mb():
         cwd=AGENTS_DIR, capture_output=True, text=True, check=False).stdout.split())
     sizes = {path: path.stat().st_size for path in AGENTS_DIR.rglob("*")
              if path.is_file() and str(path.relative_to(AGENTS_DIR)) not in ignored}
-    # Runs still training across sessions (training/: their resumable state) are not shipped
-    # agents; they have a budget of their own, room for a pixel agent's run: the report's
-    # network (1.7M weights, 6.7 MB) three times in its resume.pt (the shared network, its
-    # RMSProp statistics, keep-best's copy of the kept network) and once in model.pt. Runs that
-    # have stopped keep their curves and kept network but no resumable state.
-    training = {path: size for path, size in sizes.items()
-                if path.relative_to(AGENTS_DIR).parts[0] == "training"}
-    assert sum(training.values()) < 30_000_000, sorted(training)
-    sizes = {path: size for path, size in sizes.items() if path not in training}
+    # A pixel run's resumable state holds the report's network (1.7M weights, 6.7 MB) three
+    # times (the shared network, its RMSProp statistics, keep-best's copy of the kept network):
+    # a run like that needs room made for it while it trains. Stopped runs keep their curves,
+    # logs (gzipped) and kept network but no resumable state.
+    training = sum(size for path, size in sizes.items()
+                   if path.relative_to(AGENTS_DIR).parts[0] == "training")
     largest = sorted(sizes, key=sizes.get)[-3:]
     assert sum(sizes.values()) < 40_000_000, (
-        f"notebooks/agents holds {sum(sizes.values()):,} bytes; the largest files: "
+        f"notebooks/agents holds {sum(sizes.values()):,} bytes ({training:,} in training/); "
+        "the largest files: "
         + ", ".join(f"{path.relative_to(AGENTS_DIR)} ({sizes[path]:,})" for path in largest))
 
 

@@ -80,7 +80,8 @@ TUNED: dict[str, Tuned] = {
               "This command's --out names the folder the first stage was shipped in before it "
               "was renamed -stage1; the later stages' commands, in their config.json, ran with "
               "--out in a scratch folder and init_from naming the folders of that time, and are "
-              "recorded with the folders they are shipped in. The second stage's "
-              "network is not shipped (the 40 MB budget of notebooks/agents/); `rlcourse "
-              "reproduce racetrack-table-iv --train` retrains the three stages in order."),
+              "recorded with the folders they are shipped in. The first and second "
+              "stages' networks are not shipped (the 40 MB budget of notebooks/agents/; their "
+              "config.json, logs and curves are); `rlcourse reproduce racetrack-table-iv "
+              "--train` retrains the three stages in order."),
 }

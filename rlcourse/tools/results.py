@@ -172,6 +172,7 @@ def run_directories(root: Path) -> dict[str, dict[str, Any]]:
         record = _json(path)
         weights = path.parent / "weights.json"
         record["weights"] = _json(weights) if weights.is_file() else None
+        record["network_shipped"] = (path.parent / "model.pt").is_file()
         runs[(AGENTS / path.parent.name).as_posix()] = record
     return runs
 
@@ -184,6 +185,7 @@ def _run_record(root: Path, agent: str) -> dict[str, Any]:
     record = _json(root / agent / "config.json")
     weights = root / agent / "weights.json"
     record["weights"] = _json(weights) if weights.is_file() else None
+    record["network_shipped"] = (root / agent / "model.pt").is_file()
     record["sweep_test"] = None
     summary_path = (root / agent).parent / "summary.json"
     if summary_path.is_file():
@@ -295,6 +297,8 @@ def half_precision(record: dict[str, Any]) -> str:
     float16 = weights["float16"]
     value = float16[f"{key}_mean"] if key else float16["mean"]
     verdict = "same episodes, stored float16" if weights["identical"] else "changes, kept float32"
+    if not record.get("network_shipped", True):  # a curriculum's stage shipped without it
+        verdict = ("same episodes" if weights["identical"] else "changes") + "; network not shipped"
     return f"{_number(value)}: {verdict}"
 
 
@@ -469,7 +473,9 @@ def half_precision_section(root: Path, runs: dict[str, dict[str, Any]]) -> list[
         rows.append([f"`{name}`" + (f" ({key})" if key else ""),
                      _number(weights["float32"][stat]), _number(weights["float16"][stat]),
                      "yes" if weights["identical"] else "no",
-                     f"{sizes['float32']:,} -> {sizes['float16']:,}, stored {weights['dtype']}"])
+                     f"{sizes['float32']:,} -> {sizes['float16']:,}, "
+                     + (f"stored {weights['dtype']}" if record.get("network_shipped", True)
+                        else "network not shipped")])
     lines += _table(("run directory", "float32 test", "float16 test", "same episodes",
                      "bytes"), rows, right=(1, 2)) + [""]
     return lines
