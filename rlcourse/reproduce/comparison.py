@@ -5,20 +5,22 @@ BipedalWalker and BipedalWalkerHardcore.
 
 Each of our cells comes from a shipped run directory, ``notebooks/agents/ALGO-ENV`` (``ENV`` is
 the environment id without its ``rlcourse/`` prefix, e.g. ``dqn-LunarLander-v3``), tested
-greedily on the environment ``ENVIRONMENTS[algo][task]`` names: 100 episodes, seeded
-``TEST_SEED + i`` (5 in quick mode). On Flappy Bird the report counts pipes, not rewards, so
+greedily on the environment ``ENVIRONMENTS[algo][task]`` names: 100 episodes, seeded ``TEST_SEED
++ i`` (5 in quick mode). ``--cells`` tests only some cells again and takes the others from the
+stored table (``table_1``'s ``cells``). On Flappy Bird the report counts pipes, not rewards, so
 that cell summarises the game's own score (``info["score"]`` at the end of each episode) rather
 than the return. TD3 (lesson 07) is an extra row on the tasks DDPG ran; the report has no TD3,
 so TD3's cells are never counted against the report's DDPG.
 
 **What counts as beaten.** A report cell (11 of them: DQN and A3C on four tasks, DDPG on three)
 counts as beaten only by the same algorithm on the same input as the report
-(``REPORT_ENVIRONMENTS``): the report's A3C played Flappy Bird from pixels, so our A3C cell from
-the game's 12 features is another row, reported beside it but not counted. A cell is beaten
-when our mean over its test episodes is above the report's mean; ``cell_verdicts`` gives each
-cell's 95% interval (the normal approximation ``mean +- 1.96 s / sqrt(n)``, with ``s`` the
-episodes' sample standard deviation) and says where the margin is less than one standard error
-``s / sqrt(n)``, that is, where another 100 test episodes could well reverse it.
+(``REPORT_ENVIRONMENTS``): a cell that records another environment (an A3C cell from Flappy
+Bird's 12 features, where the report's A3C played from pixels, as the table once held) is
+another row, reported beside it but not counted. A cell is beaten when our mean over its test
+episodes is above the report's mean; ``cell_verdicts`` gives each cell's 95% interval (the
+normal approximation ``mean +- 1.96 s / sqrt(n)``, with ``s`` the episodes' sample standard
+deviation) and says where the margin is less than one standard error ``s / sqrt(n)``, that is,
+where another 100 test episodes could well reverse it.
 
 An agent that is not trained yet is not an error: its cell is ``None`` (JSON ``null``) in our
 rows and the formatted table says so. A task an algorithm cannot run (DDPG and TD3 on Flappy
