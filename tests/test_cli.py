@@ -257,6 +257,24 @@ def _signal_once_after(monkeypatch, signum: int, steps_before: int) -> list[int]
     return sent
 
 
+def _train_long_with_handlers(out, handlers):
+    """Train REINFORCE on a budget it will not finish into ``out``, with the signal
+    ``handlers`` installed; check the training put each back, restore the suite's, and
+    return the exit code."""
+    import signal
+
+    previous = {signum: signal.signal(signum, handler) for signum, handler in handlers.items()}
+    try:
+        code = main(["train", "reinforce", "--env", "CartPole-v1", "--seed", "0",
+                     "--total-steps", "100000000", "--out", str(out), "--no-progress"])
+        for signum, handler in handlers.items():
+            assert signal.getsignal(signum) is handler
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    return code
+
+
 def test_ctrl_c_stops_a_training_whose_run_directory_is_then_complete(tmp_path, capsys,
                                                                       monkeypatch):
     import signal
@@ -264,14 +282,8 @@ def test_ctrl_c_stops_a_training_whose_run_directory_is_then_complete(tmp_path, 
     pressed = _signal_once_after(monkeypatch, signal.SIGINT, 5_000)
     # A suite started in the background inherits SIGINT ignored; a terminal's Ctrl-C meets
     # Python's default handler, which is what a student has.
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     out = tmp_path / "stopped"
-    try:
-        code = main(["train", "reinforce", "--env", "CartPole-v1", "--seed", "0",
-                     "--total-steps", "100000000", "--out", str(out), "--no-progress"])
-        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    code = _train_long_with_handlers(out, {signal.SIGINT: signal.default_int_handler})
     err = capsys.readouterr().err
     assert code == 130 and "stopped by Ctrl-C or SIGTERM at step" in err
     config = json.loads((out / "config.json").read_text())
@@ -288,16 +300,9 @@ def test_sigterm_stops_a_background_training_with_its_state_saved(tmp_path, caps
     import signal
 
     sent = _signal_once_after(monkeypatch, signal.SIGTERM, 3_000)
-    previous = (signal.signal(signal.SIGINT, signal.SIG_IGN),
-                signal.signal(signal.SIGTERM, signal.SIG_DFL))  # as a background job has them
     out = tmp_path / "terminated"
-    try:
-        code = main(["train", "reinforce", "--env", "CartPole-v1", "--seed", "0",
-                     "--total-steps", "100000000", "--out", str(out), "--no-progress"])
-        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
-    finally:
-        signal.signal(signal.SIGINT, previous[0])
-        signal.signal(signal.SIGTERM, previous[1])
+    code = _train_long_with_handlers(out, {signal.SIGINT: signal.SIG_IGN,  # as a background
+                                           signal.SIGTERM: signal.SIG_DFL})  # job has them
     assert code == 130 and "SIGTERM: stopping at the next moment" in capsys.readouterr().err
     assert sent and json.loads((out / "config.json").read_text())["stopped_early_at_step"] < 100_000
     assert (out / "resume.pt").is_file()

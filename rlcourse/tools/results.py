@@ -345,13 +345,14 @@ def lesson_section(root: Path, notebook: str, title: str, algos: tuple[str, ...]
                  if record["algo"] == algo and name not in {e.agent for e in entries.values()}]
         module = importlib.import_module(f"rlcourse.hyperparameters.{MODULES[algo]}")
         lines += [f"### {NAMES[algo]}", "", inspect.cleandoc(module.__doc__ or "").strip(), ""]
+        records = {env_id: _run_record(root, entry.agent)
+                   for env_id, entry in entries.items() if entry.agent is not None}
         rows = []
         for env_id, entry in entries.items():
             if entry.agent is None:
                 rows.append([f"`{env_id}`", "none shipped", *[""] * 6])
                 continue
-            record = _run_record(root, entry.agent)
-            rows.append(_agent_row(env_id, entry.agent, record, table_1))
+            rows.append(_agent_row(env_id, entry.agent, records[env_id], table_1))
         for name, record in extra:
             rows.append(_agent_row(record["env_id"], name, record, table_1))
         lines += _table(AGENT_COLUMNS, rows, right=(2, 3, 4)) + [""]
@@ -359,7 +360,7 @@ def lesson_section(root: Path, notebook: str, title: str, algos: tuple[str, ...]
             lines += [f"#### {NAMES[algo]} on `{env_id}`", ""]
             if entry.agent is not None:
                 lines += [f"`{entry.agent}` was made by", "", "```", entry.command,
-                          *resume_lines(_run_record(root, entry.agent)), "```", ""]
+                          *resume_lines(records[env_id]), "```", ""]
             else:
                 lines += ["No run is shipped; the settings are used by", "", "```",
                           entry.command, "```", ""]
